@@ -1,0 +1,198 @@
+//! Prepared dispatches ([`Kernel`]), grid splitting, recording many dispatches into one command
+//! buffer, and per-dispatch GPU timing.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use super::{Gpu, Tensor};
+use crate::error::{Error, Result};
+
+/// How many workgroups a kernel launches.
+#[derive(Clone, Debug)]
+pub enum Grid {
+    /// A fixed grid, already within `max_compute_workgroups_per_dimension` (see [`split_grid`]).
+    Direct([u32; 3]),
+    /// Three u32 workgroup counts read from `buffer` at `offset` when the dispatch runs.
+    Indirect { buffer: Arc<wgpu::Buffer>, offset: u64 },
+}
+
+/// Splits `n` workgroups into an `[x, y, z]` grid with every side at most `max_dim`; shaders
+/// recover the linear index as `id.x + nwg.x * (id.y + nwg.y * id.z)` and skip indices `>= n`.
+pub fn split_grid(n: u64, max_dim: u32) -> Result<[u32; 3]> {
+    let m = max_dim as u64;
+    if n <= m {
+        return Ok([n as u32, 1, 1]);
+    }
+    let y = n.div_ceil(m);
+    if y <= m {
+        // Spread evenly so the wasted tail stays below one row.
+        let x = n.div_ceil(y);
+        return Ok([x as u32, y as u32, 1]);
+    }
+    let z = n.div_ceil(m * m);
+    if z > m {
+        return Err(Error::Limit {
+            op: "dispatch",
+            msg: format!("{n} workgroups"),
+            name: "max_compute_workgroups_per_dimension^3",
+            limit: m * m * m,
+        });
+    }
+    let y = n.div_ceil(m * z);
+    Ok([m as u32, y as u32, z as u32])
+}
+
+/// A dispatch prepared once: pipeline, bind group (params uniform at binding 0, then the tensors'
+/// buffers at bindings 1..), and grid. Recording it creates nothing.
+pub struct Kernel {
+    pub label: String,
+    pipeline: Arc<wgpu::ComputePipeline>,
+    bind_group: wgpu::BindGroup,
+    grid: Grid,
+}
+
+impl std::fmt::Debug for Kernel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Kernel({}, {:?})", self.label, self.grid)
+    }
+}
+
+impl Kernel {
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+    fn record(&self, pass: &mut wgpu::ComputePass<'_>) {
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        match &self.grid {
+            Grid::Direct([x, y, z]) => pass.dispatch_workgroups(*x, *y, *z),
+            Grid::Indirect { buffer, offset } => pass.dispatch_workgroups_indirect(buffer, *offset),
+        }
+    }
+    fn is_empty(&self) -> bool {
+        matches!(self.grid, Grid::Direct(g) if g.contains(&0))
+    }
+}
+
+/// GPU time of one kernel.
+#[derive(Clone, Debug)]
+pub struct KernelTime {
+    pub label: String,
+    pub ms: f64,
+    /// True when measured with GPU timestamps; false when by host wall clock around a lone submission.
+    pub timestamp: bool,
+}
+
+impl Gpu {
+    /// A linear grid of `n` workgroups, split to respect the adapter's per-dimension limit.
+    pub fn grid(&self, n: u64) -> Result<Grid> {
+        Ok(Grid::Direct(split_grid(n, self.limits().max_compute_workgroups_per_dimension)?))
+    }
+
+    /// Prepares a dispatch of `pipeline` with `params` (u32 words; f32 values as bits) as its
+    /// uniform and `tensors` bound whole, in order, from binding 1.
+    pub fn kernel(
+        &self,
+        label: impl Into<String>,
+        pipeline: Arc<wgpu::ComputePipeline>,
+        params: &[u32],
+        tensors: &[&Tensor],
+        grid: Grid,
+    ) -> Result<Kernel> {
+        let label = label.into();
+        let mut words = params.to_vec();
+        words.resize(params.len().max(4).div_ceil(4) * 4, 0);
+        let uniform = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("params"),
+            size: (words.len() * 4) as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        self.queue.write_buffer(&uniform, 0, bytemuck::cast_slice(&words));
+        let layout = pipeline.get_bind_group_layout(0);
+        let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() }];
+        for (i, t) in tensors.iter().enumerate() {
+            entries.push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource: t.buffer().as_entire_binding() });
+        }
+        let bind_group = self.checked(
+            || format!("binding the buffers of {label}"),
+            || self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &layout, entries: &entries }),
+        )?;
+        Ok(Kernel { label, pipeline, bind_group, grid })
+    }
+
+    /// Records `kernels` in order into one compute pass of one command buffer and submits it.
+    /// Later kernels see earlier kernels' writes.
+    pub fn run(&self, kernels: &[&Kernel]) -> Result<()> {
+        self.checked(
+            || "recording kernels".to_string(),
+            || {
+                let mut enc = self.device.create_command_encoder(&Default::default());
+                {
+                    let mut pass = enc.begin_compute_pass(&Default::default());
+                    for k in kernels.iter().filter(|k| !k.is_empty()) {
+                        k.record(&mut pass);
+                    }
+                }
+                self.queue.submit([enc.finish()]);
+            },
+        )
+    }
+
+    /// Runs `kernels` once each and returns each one's GPU time: one pass per kernel between
+    /// timestamp queries where the adapter has them, else host wall clock around a lone submission.
+    pub fn run_profiled(&self, kernels: &[&Kernel]) -> Result<Vec<KernelTime>> {
+        self.sync()?;
+        if !self.has_timestamps() {
+            let mut out = Vec::new();
+            for k in kernels {
+                let t = Instant::now();
+                self.run(&[k])?;
+                self.sync()?;
+                out.push(KernelTime { label: k.label.clone(), ms: t.elapsed().as_secs_f64() * 1e3, timestamp: false });
+            }
+            return Ok(out);
+        }
+        let mut out = Vec::new();
+        // A query set holds at most 4096 queries: two per kernel.
+        for chunk in kernels.chunks(2048) {
+            let n = chunk.len() as u32 * 2;
+            let queries = self.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("kernel timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: n,
+            });
+            let resolved =
+                self.zeros_with_usage(&[n as usize * 2], super::DType::U32, wgpu::BufferUsages::QUERY_RESOLVE)?;
+            self.checked(
+                || "recording profiled kernels".to_string(),
+                || {
+                    let mut enc = self.device.create_command_encoder(&Default::default());
+                    for (i, k) in chunk.iter().enumerate() {
+                        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                            label: Some(&k.label),
+                            timestamp_writes: Some(wgpu::ComputePassTimestampWrites {
+                                query_set: &queries,
+                                beginning_of_pass_write_index: Some(2 * i as u32),
+                                end_of_pass_write_index: Some(2 * i as u32 + 1),
+                            }),
+                        });
+                        if !k.is_empty() {
+                            k.record(&mut pass);
+                        }
+                    }
+                    enc.resolve_query_set(&queries, 0..n, resolved.buffer(), 0);
+                    self.queue.submit([enc.finish()]);
+                },
+            )?;
+            let words: Vec<u32> = self.download(&resolved)?;
+            let period = self.queue.get_timestamp_period() as f64;
+            for (i, k) in chunk.iter().enumerate() {
+                let at = |j: usize| words[2 * j] as u64 | (words[2 * j + 1] as u64) << 32;
+                let ticks = at(2 * i + 1).saturating_sub(at(2 * i));
+                out.push(KernelTime { label: k.label.clone(), ms: ticks as f64 * period * 1e-6, timestamp: true });
+            }
+        }
+        Ok(out)
+    }
+}

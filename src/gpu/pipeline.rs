@@ -1,0 +1,88 @@
+//! Shader sources and the pipeline cache: each (shader, entry point, override constants) is compiled once.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use super::Gpu;
+use crate::error::Result;
+
+/// Shared activation functions (`fn activate(x, ACT)`), prepended to shaders that fuse an epilogue.
+pub const ACTIVATION: &str = include_str!("../../shaders/activation.wgsl");
+
+/// A WGSL program: the concatenation of `parts` (shared preludes first, then the operator's file).
+#[derive(Clone, Copy, Debug)]
+pub struct Shader {
+    pub name: &'static str,
+    pub parts: &'static [&'static str],
+}
+
+impl Shader {
+    pub fn source(&self) -> String {
+        self.parts.concat()
+    }
+}
+
+type Key = (&'static str, String, Vec<(String, u64)>);
+
+#[derive(Default)]
+pub(super) struct PipelineCache {
+    modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
+    pipelines: Mutex<HashMap<Key, Arc<wgpu::ComputePipeline>>>,
+}
+
+impl Gpu {
+    /// The compute pipeline for `entry` of `shader` specialised by WGSL `override` `constants`,
+    /// compiled on first use and shared afterwards.
+    pub fn pipeline(
+        &self,
+        shader: &Shader,
+        entry: &str,
+        constants: &[(&str, f64)],
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
+        let mut consts: Vec<(String, u64)> = constants.iter().map(|(k, v)| (k.to_string(), v.to_bits())).collect();
+        consts.sort();
+        let key = (shader.name, entry.to_string(), consts);
+        if let Some(p) = self.pipelines.pipelines.lock().unwrap().get(&key) {
+            return Ok(p.clone());
+        }
+        let module = {
+            let mut modules = self.pipelines.modules.lock().unwrap();
+            match modules.get(shader.name) {
+                Some(m) => m.clone(),
+                None => {
+                    let src = shader.source();
+                    let m = Arc::new(self.checked(
+                        || format!("compiling shader {}", shader.name),
+                        || {
+                            self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                                label: Some(shader.name),
+                                source: wgpu::ShaderSource::Wgsl(src.into()),
+                            })
+                        },
+                    )?);
+                    modules.insert(shader.name, m.clone());
+                    m
+                }
+            }
+        };
+        let pipeline = Arc::new(self.checked(
+            || format!("creating pipeline {}::{entry} with {constants:?}", shader.name),
+            || {
+                self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(shader.name),
+                    layout: None,
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants,
+                        // Kernels initialise the workgroup memory they read.
+                        zero_initialize_workgroup_memory: false,
+                    },
+                    cache: None,
+                })
+            },
+        )?);
+        self.pipelines.pipelines.lock().unwrap().insert(key, pipeline.clone());
+        Ok(pipeline)
+    }
+}

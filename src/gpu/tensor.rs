@@ -1,0 +1,218 @@
+//! Tensors: a GPU buffer (or a window of one) with a shape and an element type, plus upload/download.
+
+use std::sync::Arc;
+
+use super::Gpu;
+use crate::error::{Error, Result};
+
+/// Element type of a tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum DType {
+    F32,
+    F16,
+    U32,
+    I32,
+}
+
+impl DType {
+    pub fn size(self) -> usize {
+        match self {
+            DType::F16 => 2,
+            _ => 4,
+        }
+    }
+}
+
+/// Host element types that map to a [`DType`].
+pub trait Element: bytemuck::Pod {
+    const DTYPE: DType;
+}
+impl Element for f32 {
+    const DTYPE: DType = DType::F32;
+}
+impl Element for half::f16 {
+    const DTYPE: DType = DType::F16;
+}
+impl Element for u32 {
+    const DTYPE: DType = DType::U32;
+}
+impl Element for i32 {
+    const DTYPE: DType = DType::I32;
+}
+
+/// A shaped, typed view of a GPU storage buffer. Cloning shares the buffer.
+///
+/// `offset` (in elements) lets a tensor be a window of a larger buffer, e.g. a channel range of a
+/// concatenation that producers write into directly.
+#[derive(Clone, Debug)]
+pub struct Tensor {
+    buffer: Arc<wgpu::Buffer>,
+    shape: Vec<usize>,
+    dtype: DType,
+    offset: usize,
+}
+
+const USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_SRC)
+    .union(wgpu::BufferUsages::COPY_DST)
+    .union(wgpu::BufferUsages::INDIRECT);
+
+impl Tensor {
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+    pub fn dtype(&self) -> DType {
+        self.dtype
+    }
+    pub fn numel(&self) -> usize {
+        self.shape.iter().product()
+    }
+    /// Offset of the first element within the buffer, in elements.
+    pub fn offset(&self) -> usize {
+        self.offset
+    }
+    pub fn buffer(&self) -> &wgpu::Buffer {
+        &self.buffer
+    }
+    /// Bytes this tensor covers.
+    pub fn byte_len(&self) -> u64 {
+        (self.numel() * self.dtype.size()) as u64
+    }
+    /// Elements the underlying buffer holds.
+    pub fn capacity(&self) -> usize {
+        self.buffer.size() as usize / self.dtype.size()
+    }
+
+    /// A window of `shape` starting `offset` elements after this tensor's start.
+    pub fn view(&self, offset: usize, shape: &[usize]) -> Result<Tensor> {
+        let n: usize = shape.iter().product();
+        let start = self.offset + offset;
+        if offset + n > self.numel() {
+            return Err(Error::Invalid(format!(
+                "view of {shape:?} at element {offset} does not fit in a tensor of shape {:?}",
+                self.shape
+            )));
+        }
+        Ok(Tensor { buffer: self.buffer.clone(), shape: shape.to_vec(), dtype: self.dtype, offset: start })
+    }
+
+    /// The same elements under another shape with the same element count.
+    pub fn reshape(&self, shape: &[usize]) -> Result<Tensor> {
+        if shape.iter().product::<usize>() != self.numel() {
+            return Err(Error::Invalid(format!("cannot reshape {:?} to {shape:?}", self.shape)));
+        }
+        Ok(Tensor { shape: shape.to_vec(), ..self.clone() })
+    }
+}
+
+impl Gpu {
+    fn alloc(&self, bytes: u64, label: &str, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
+        let max = self.limits().max_storage_buffer_binding_size as u64;
+        if bytes > max {
+            return Err(Error::Limit {
+                op: "tensor allocation",
+                msg: format!("{label}: {bytes} bytes"),
+                name: "max_storage_buffer_binding_size (split or tile the work)",
+                limit: max,
+            });
+        }
+        // Bindings may not be empty, and shaders may read any tensor as vec4s: round up to 16 bytes.
+        let size = bytes.max(16).div_ceil(16) * 16;
+        self.checked(
+            || format!("allocating {label} ({bytes} bytes)"),
+            || {
+                self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(label),
+                    size,
+                    usage,
+                    mapped_at_creation: false,
+                })
+            },
+        )
+    }
+
+    /// A zero-filled tensor.
+    pub fn zeros(&self, shape: &[usize], dtype: DType) -> Result<Tensor> {
+        self.zeros_with_usage(shape, dtype, USAGE)
+    }
+
+    pub(crate) fn zeros_with_usage(&self, shape: &[usize], dtype: DType, usage: wgpu::BufferUsages) -> Result<Tensor> {
+        let n: usize = shape.iter().product();
+        let buffer = self.alloc((n * dtype.size()) as u64, "tensor", usage | USAGE)?;
+        Ok(Tensor { buffer: Arc::new(buffer), shape: shape.to_vec(), dtype, offset: 0 })
+    }
+
+    /// A new tensor holding `data` (row-major in `shape`).
+    pub fn upload<T: Element>(&self, data: &[T], shape: &[usize]) -> Result<Tensor> {
+        let n: usize = shape.iter().product();
+        if n != data.len() {
+            return Err(Error::Invalid(format!("upload: {} values for shape {shape:?}", data.len())));
+        }
+        let t = self.zeros(shape, T::DTYPE)?;
+        self.write(&t, data)?;
+        Ok(t)
+    }
+
+    /// Overwrites `t` with `data`.
+    pub fn write<T: Element>(&self, t: &Tensor, data: &[T]) -> Result<()> {
+        if T::DTYPE != t.dtype || data.len() != t.numel() {
+            return Err(Error::Invalid(format!(
+                "write: {} {:?} values into a {:?} tensor of shape {:?}",
+                data.len(),
+                T::DTYPE,
+                t.dtype,
+                t.shape
+            )));
+        }
+        let bytes = bytemuck::cast_slice::<T, u8>(data);
+        let start = (t.offset * t.dtype.size()) as u64;
+        // Queue writes move whole 4-byte words; only f16 tensors can end mid-word.
+        if start % 4 != 0 || bytes.len() % 4 != 0 {
+            return Err(Error::Invalid("write: f16 windows must start and end on 4-byte boundaries".into()));
+        }
+        if bytes.is_empty() {
+            return Ok(());
+        }
+        self.queue.write_buffer(&t.buffer, start, bytes);
+        Ok(())
+    }
+
+    /// Copies `t` back to the host (waits for all submitted work).
+    pub fn download<T: Element>(&self, t: &Tensor) -> Result<Vec<T>> {
+        if T::DTYPE != t.dtype {
+            return Err(Error::Invalid(format!("download: tensor is {:?}, asked for {:?}", t.dtype, T::DTYPE)));
+        }
+        let start = (t.offset * t.dtype.size()) as u64;
+        let len = t.byte_len();
+        if len == 0 {
+            return Ok(Vec::new());
+        }
+        // Copies must start and end on 4-byte boundaries: widen, then trim.
+        let (a, b) = (start / 4 * 4, (start + len).div_ceil(4) * 4);
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("download"),
+            size: b - a,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(&t.buffer, a, &staging, 0, b - a);
+        self.queue.submit([enc.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.sync()?;
+        rx.recv()
+            .map_err(|e| Error::Gpu { context: "mapping a download".into(), message: e.to_string() })?
+            .map_err(|e| Error::Gpu { context: "mapping a download".into(), message: e.to_string() })?;
+        let view = staging
+            .get_mapped_range(..)
+            .map_err(|e| Error::Gpu { context: "reading a download".into(), message: e.to_string() })?;
+        let skip = (start - a) as usize;
+        let out = bytemuck::pod_collect_to_vec(&view[skip..skip + len as usize]);
+        drop(view);
+        staging.unmap();
+        Ok(out)
+    }
+}

@@ -1,0 +1,12 @@
+//! bevdilation: the BEVDilation LiDAR–camera 3D detector on any GPU through wgpu.
+//!
+//! Layers, bottom up: [`gpu`] (adapter, tensors, pipelines, recording, timing), [`ops`] (one typed
+//! launcher per WGSL shader), [`reference`] (the plain-Rust CPU oracle every shader is tested against).
+
+pub mod error;
+pub mod gpu;
+pub mod ops;
+pub mod reference;
+
+pub use error::{Error, Result};
+pub use gpu::{DType, Gpu, GpuOptions, Kernel, Tensor};

@@ -1,0 +1,71 @@
+//! Element-wise maps and binary ops with a fused activation (`shaders/elementwise.wgsl`).
+
+use super::{check_f32, check_nonempty};
+use crate::error::{shape_err, Result};
+use crate::gpu::{Gpu, Kernel, Shader, Tensor, ACTIVATION};
+
+pub const SHADER: Shader =
+    Shader { name: "elementwise", parts: &[ACTIVATION, include_str!("../../shaders/elementwise.wgsl")] };
+
+/// Activation codes shared by every shader with an activation epilogue (`shaders/activation.wgsl`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Act {
+    None = 0,
+    Relu = 1,
+    /// Exact (erf) GELU.
+    Gelu = 2,
+    Silu = 3,
+    Sigmoid = 4,
+    /// PyTorch's softplus (linear above 20).
+    Softplus = 5,
+    Exp = 6,
+}
+
+impl Act {
+    pub const ALL: [Act; 7] = [Act::None, Act::Relu, Act::Gelu, Act::Silu, Act::Sigmoid, Act::Softplus, Act::Exp];
+    /// The override constant value.
+    pub fn code(self) -> f64 {
+        self as u32 as f64
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BinaryOp {
+    /// `a` alone (a unary map).
+    Left = 0,
+    Add = 1,
+    Mul = 2,
+}
+
+/// `out = act(x)`. Tensors must not alias.
+pub fn map(gpu: &Gpu, act: Act, x: &Tensor, out: &Tensor) -> Result<Kernel> {
+    launch(gpu, BinaryOp::Left, act, x, x, 1, out)
+}
+
+/// `out[i] = act(a[i] op b[(i / b_inner) % len(b)])`: same shape with `b_inner = 1`, a per-channel
+/// NCHW vector with `b_inner = H*W`. Tensors must not alias.
+pub fn binary(gpu: &Gpu, op: BinaryOp, act: Act, a: &Tensor, b: &Tensor, b_inner: usize, out: &Tensor) -> Result<Kernel> {
+    if op == BinaryOp::Left {
+        return map(gpu, act, a, out);
+    }
+    launch(gpu, op, act, a, b, b_inner, out)
+}
+
+fn launch(gpu: &Gpu, op: BinaryOp, act: Act, a: &Tensor, b: &Tensor, b_inner: usize, out: &Tensor) -> Result<Kernel> {
+    const OP: &str = "elementwise";
+    check_f32(OP, &[a, b, out])?;
+    check_nonempty(OP, &[a, b, out])?;
+    let n = a.numel();
+    if out.numel() != n {
+        return shape_err(OP, format!("output has {} elements, input {:?} has {n}", out.numel(), a.shape()));
+    }
+    if op != BinaryOp::Left && (b_inner == 0 || n % (b_inner * b.numel()) != 0) {
+        return shape_err(
+            OP,
+            format!("b of {} elements with inner stride {b_inner} does not tile a of {:?}", b.numel(), a.shape()),
+        );
+    }
+    let pipeline = gpu.pipeline(&SHADER, "main", &[("OP", op as u32 as f64), ("ACT", act.code())])?;
+    let params = [n as u32, a.offset() as u32, b.offset() as u32, out.offset() as u32, b_inner as u32, b.numel() as u32];
+    gpu.kernel(format!("{OP}.{op:?}.{act:?}"), pipeline, &params, &[a, b, out], gpu.grid(n.div_ceil(256) as u64)?)
+}

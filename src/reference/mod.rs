@@ -1,0 +1,79 @@
+//! Plain-Rust CPU implementations: the oracle every shader is tested against.
+//!
+//! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
+//! share no code with the shaders.
+
+pub mod elementwise;
+
+/// A small deterministic generator (SplitMix64) for test and self-check inputs.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in `[lo, hi)`.
+    pub fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
+        let u = (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
+        lo + (hi - lo) * u
+    }
+    /// Uniform integer in `[0, n)`.
+    pub fn below(&mut self, n: u64) -> u64 {
+        self.next_u64() % n.max(1)
+    }
+    pub fn vec(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
+        (0..n).map(|_| self.uniform(lo, hi)).collect()
+    }
+}
+
+/// An accepted difference between a GPU result `g` and its reference `r`: `|g - r| <= abs + rel * |r|`.
+#[derive(Clone, Copy, Debug)]
+pub struct Tol {
+    pub abs: f32,
+    pub rel: f32,
+}
+
+/// The worst element of a comparison.
+#[derive(Clone, Debug)]
+pub struct Mismatch {
+    pub index: usize,
+    pub got: f32,
+    pub want: f32,
+    /// `|g - r| / (abs + rel * |r|)`: at most 1 passes.
+    pub ratio: f32,
+    pub max_abs_err: f32,
+}
+
+/// Compares element by element; returns the worst element (by tolerance ratio), or an error
+/// message for a length mismatch. NaN anywhere fails unless both sides are NaN.
+pub fn compare(got: &[f32], want: &[f32], tol: Tol) -> Result<Mismatch, String> {
+    if got.len() != want.len() {
+        return Err(format!("length {} != reference length {}", got.len(), want.len()));
+    }
+    let mut worst = Mismatch { index: 0, got: 0.0, want: 0.0, ratio: 0.0, max_abs_err: 0.0 };
+    for (i, (&g, &r)) in got.iter().zip(want).enumerate() {
+        let err = (g - r).abs();
+        let ratio = if g.is_nan() && r.is_nan() || g == r {
+            0.0
+        } else if err.is_nan() || err.is_infinite() {
+            f32::INFINITY
+        } else {
+            err / (tol.abs + tol.rel * r.abs())
+        };
+        if err.is_finite() {
+            worst.max_abs_err = worst.max_abs_err.max(err);
+        }
+        if ratio > worst.ratio || i == 0 {
+            worst = Mismatch { index: i, got: g, want: r, ratio, max_abs_err: worst.max_abs_err };
+        }
+    }
+    Ok(worst)
+}

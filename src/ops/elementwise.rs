@@ -1,6 +1,8 @@
 //! Element-wise maps and binary ops with a fused activation (`shaders/elementwise.wgsl`).
 
-use super::{check_f32, check_nonempty};
+use super::{check_f32, check_nonempty, run_check, Check};
+use crate::gpu::DType;
+use crate::reference::{elementwise as reference, Rng, Tol};
 use crate::error::{shape_err, Result};
 use crate::gpu::{Gpu, Kernel, Shader, Tensor, ACTIVATION};
 
@@ -68,4 +70,17 @@ fn launch(gpu: &Gpu, op: BinaryOp, act: Act, a: &Tensor, b: &Tensor, b_inner: us
     let pipeline = gpu.pipeline(&SHADER, "main", &[("OP", op as u32 as f64), ("ACT", act.code())])?;
     let params = [n as u32, a.offset() as u32, b.offset() as u32, out.offset() as u32, b_inner as u32, b.numel() as u32];
     gpu.kernel(format!("{OP}.{op:?}.{act:?}"), pipeline, &params, &[a, b, out], gpu.grid(n.div_ceil(256) as u64)?)
+}
+
+/// GELU and a broadcast add on random input against the reference.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let mut rng = Rng::new(7);
+    let (c, hw) = (64, 1000);
+    let a = rng.vec(c * hw, -4.0, 4.0);
+    let b = rng.vec(c, -1.0, 1.0);
+    let (at, bt) = (gpu.upload(&a, &[c, hw])?, gpu.upload(&b, &[c])?);
+    let out = gpu.zeros(&[c, hw], DType::F32)?;
+    let k = binary(gpu, BinaryOp::Add, Act::Gelu, &at, &bt, hw, &out)?;
+    let want = reference::elementwise(BinaryOp::Add, Act::Gelu, &a, &b, hw);
+    run_check(gpu, "elementwise add+gelu [64,1000]", &[&k], &out, &want, Tol { abs: 2e-6, rel: 2e-6 })
 }

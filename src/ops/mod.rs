@@ -4,11 +4,42 @@
 pub mod elementwise;
 
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Shader, Tensor};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
     vec![elementwise::SHADER]
+}
+
+/// One operator run once on random input against its CPU reference (`bevdilation devices`).
+#[derive(Clone, Debug)]
+pub struct Check {
+    pub op: String,
+    pub passed: bool,
+    pub max_abs_err: f32,
+    pub tol: Tol,
+    /// GPU time of the operator's kernels (timestamp queries, or wall clock without them).
+    pub gpu_ms: f64,
+}
+
+/// Every operator's self-check, in the order `bevdilation devices` prints them.
+pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
+    vec![elementwise::self_check]
+}
+
+/// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.
+pub fn run_check(gpu: &Gpu, op: &str, kernels: &[&Kernel], out: &Tensor, want: &[f32], tol: Tol) -> Result<Check> {
+    let times = gpu.run_profiled(kernels)?;
+    let got: Vec<f32> = gpu.download(out)?;
+    let worst = compare(&got, want, tol).map_err(crate::Error::Invalid)?;
+    Ok(Check {
+        op: op.to_string(),
+        passed: worst.ratio <= 1.0,
+        max_abs_err: worst.max_abs_err,
+        tol,
+        gpu_ms: times.iter().map(|t| t.ms).sum(),
+    })
 }
 
 pub(crate) fn check_f32(op: &'static str, ts: &[&Tensor]) -> Result<()> {

@@ -116,7 +116,13 @@ impl Gpu {
         }
         let bind_group = self.checked(
             || format!("binding the buffers of {label}"),
-            || self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &layout, entries: &entries }),
+            || {
+                self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: None,
+                    layout: &layout,
+                    entries: &entries,
+                })
+            },
         )?;
         Ok(Kernel { label, pipeline, bind_group, grid })
     }

@@ -1,10 +1,10 @@
 //! Element-wise maps and binary ops with a fused activation (`shaders/elementwise.wgsl`).
 
 use super::{check_f32, check_nonempty, run_check, Check};
-use crate::gpu::DType;
-use crate::reference::{elementwise as reference, Rng, Tol};
 use crate::error::{shape_err, Result};
+use crate::gpu::DType;
 use crate::gpu::{Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::reference::{elementwise as reference, Rng, Tol};
 
 pub const SHADER: Shader =
     Shader { name: "elementwise", parts: &[ACTIVATION, include_str!("../../shaders/elementwise.wgsl")] };
@@ -46,7 +46,15 @@ pub fn map(gpu: &Gpu, act: Act, x: &Tensor, out: &Tensor) -> Result<Kernel> {
 
 /// `out[i] = act(a[i] op b[(i / b_inner) % len(b)])`: same shape with `b_inner = 1`, a per-channel
 /// NCHW vector with `b_inner = H*W`. Tensors must not alias.
-pub fn binary(gpu: &Gpu, op: BinaryOp, act: Act, a: &Tensor, b: &Tensor, b_inner: usize, out: &Tensor) -> Result<Kernel> {
+pub fn binary(
+    gpu: &Gpu,
+    op: BinaryOp,
+    act: Act,
+    a: &Tensor,
+    b: &Tensor,
+    b_inner: usize,
+    out: &Tensor,
+) -> Result<Kernel> {
     if op == BinaryOp::Left {
         return map(gpu, act, a, out);
     }
@@ -68,7 +76,8 @@ fn launch(gpu: &Gpu, op: BinaryOp, act: Act, a: &Tensor, b: &Tensor, b_inner: us
         );
     }
     let pipeline = gpu.pipeline(&SHADER, "main", &[("OP", op as u32 as f64), ("ACT", act.code())])?;
-    let params = [n as u32, a.offset() as u32, b.offset() as u32, out.offset() as u32, b_inner as u32, b.numel() as u32];
+    let params =
+        [n as u32, a.offset() as u32, b.offset() as u32, out.offset() as u32, b_inner as u32, b.numel() as u32];
     gpu.kernel(format!("{OP}.{op:?}.{act:?}"), pipeline, &params, &[a, b, out], gpu.grid(n.div_ceil(256) as u64)?)
 }
 

@@ -1,7 +1,10 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
+pub mod conv2d;
 pub mod elementwise;
+pub mod gemm;
+pub mod matmul;
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -9,7 +12,11 @@ use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
-    vec![elementwise::SHADER]
+    let mut v = vec![elementwise::SHADER];
+    v.extend(gemm::SHADERS.both());
+    v.extend(conv2d::SHADERS.both());
+    v.push(conv2d::DIRECT_SHADER);
+    v
 }
 
 /// One operator run once on random input against its CPU reference (`bevdilation devices`).
@@ -25,7 +32,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check]
+    vec![elementwise::self_check, gemm::self_check, conv2d::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

@@ -1,0 +1,63 @@
+// Workgroup-memory tiled matrix product core (what discrete GPUs want; portable, no subgroups).
+// For each group g: C[g] (M x N) = A[g] (M x K) * B[g] (K x N) through the op part's mm_dims(),
+// load_a(g, m, k), load_b4(g, k, n) and store(g, m, n, value), like matmul_subgroup.wgsl.
+// Workgroup: 256 threads (1-D index t); output tile 64 x 64; K steps of 16 staged in workgroup memory
+// as a_tile[k][row group] and b_tile[k][column group] (vec4s); thread t owns rows 4*(t/16)..+4 and
+// columns 4*(t%16)..+4.
+
+var<workgroup> a_tile: array<vec4<f32>, 256>;
+var<workgroup> b_tile: array<vec4<f32>, 256>;
+
+@compute @workgroup_size(256)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) t: u32) {
+    let d = mm_dims();
+    let tiles_m = (d.x + 63u) / 64u;
+    let tiles_n = (d.y + 63u) / 64u;
+    let tile = wid.x + nwg.x * (wid.y + nwg.y * wid.z);
+    if (tile >= tiles_m * tiles_n * d.w) {
+        return;
+    }
+    let tn = tile % tiles_n;
+    let tm = (tile / tiles_n) % tiles_m;
+    let g = tile / (tiles_n * tiles_m);
+    let rg = t / 16u;
+    let cg = t % 16u;
+    let m0 = tm * 64u;
+    let n0 = tn * 64u;
+
+    var acc: array<vec4<f32>, 4>;
+    for (var i = 0u; i < 4u; i++) {
+        acc[i] = vec4<f32>(0.0);
+    }
+    for (var k0 = 0u; k0 < d.z; k0 += 16u) {
+        // Thread t stages A[m0 + 4*rg .. +4, k0 + cg] and B[k0 + rg, n0 + 4*cg .. +4].
+        let ka = k0 + cg;
+        let ma = m0 + 4u * rg;
+        a_tile[cg * 16u + rg] = vec4<f32>(load_a(g, ma, ka), load_a(g, ma + 1u, ka), load_a(g, ma + 2u, ka),
+                                          load_a(g, ma + 3u, ka));
+        b_tile[rg * 16u + cg] = load_b4(g, k0 + rg, n0 + 4u * cg);
+        workgroupBarrier();
+        for (var kk = 0u; kk < 16u; kk++) {
+            let a = a_tile[kk * 16u + rg];
+            let b = b_tile[kk * 16u + cg];
+            acc[0] += a.x * b;
+            acc[1] += a.y * b;
+            acc[2] += a.z * b;
+            acc[3] += a.w * b;
+        }
+        workgroupBarrier();
+    }
+    let col = n0 + 4u * cg;
+    for (var i = 0u; i < 4u; i++) {
+        let row = m0 + 4u * rg + i;
+        if (row >= d.x) {
+            break;
+        }
+        for (var c = 0u; c < 4u; c++) {
+            if (col + c < d.y) {
+                store(g, row, col + c, acc[i][c]);
+            }
+        }
+    }
+}

@@ -1,0 +1,216 @@
+//! 2-D convolution, NCHW, batch 1: kernel, stride, padding, dilation and groups, with the fused
+//! epilogue. Dense and wide-group convolutions run as an implicit GEMM on the matmul cores
+//! (`shaders/conv2d.wgsl`); groups of few output channels (depthwise) run `shaders/conv2d_direct.wgsl`.
+
+use super::matmul::{epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE};
+use super::{check_nonempty, run_check, Check};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::reference::{conv2d as reference, Rng, Tol};
+
+pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv2d", "../../shaders/conv2d.wgsl");
+pub const DIRECT_SHADER: Shader =
+    Shader { name: "conv2d_direct", parts: &[ACTIVATION, EPILOGUE, include_str!("../../shaders/conv2d_direct.wgsl")] };
+
+/// Groups with fewer output channels than this use the direct kernel.
+const DIRECT_BELOW: usize = 16;
+
+/// The geometry of a convolution (PyTorch's `Conv2d` arguments; `[height, width]` pairs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dDesc {
+    pub cin: usize,
+    pub cout: usize,
+    pub kernel: [usize; 2],
+    pub stride: [usize; 2],
+    pub padding: [usize; 2],
+    pub dilation: [usize; 2],
+    pub groups: usize,
+}
+
+impl Conv2dDesc {
+    /// A `k x k` convolution with stride `s`, padding `pad`, no dilation, one group.
+    pub fn square(cin: usize, cout: usize, k: usize, s: usize, pad: usize) -> Conv2dDesc {
+        Conv2dDesc { cin, cout, kernel: [k, k], stride: [s, s], padding: [pad, pad], dilation: [1, 1], groups: 1 }
+    }
+
+    /// Output `(height, width)` for an input of `(h, w)`, as PyTorch computes it.
+    pub fn out_size(&self, h: usize, w: usize) -> Result<(usize, usize)> {
+        let o = |i: usize, a: usize| -> Option<usize> {
+            let span = self.dilation[a] * (self.kernel[a] - 1) + 1;
+            (i + 2 * self.padding[a]).checked_sub(span).map(|r| r / self.stride[a] + 1)
+        };
+        match (o(h, 0), o(w, 1)) {
+            (Some(ho), Some(wo)) if ho > 0 && wo > 0 => Ok((ho, wo)),
+            _ => shape_err("conv2d", format!("input {h}x{w} is smaller than the kernel window of {self:?}")),
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let ok = self.groups > 0
+            && self.cin % self.groups == 0
+            && self.cout % self.groups == 0
+            && self.cin > 0
+            && self.cout > 0
+            && self.kernel.iter().chain(&self.stride).chain(&self.dilation).all(|&v| v > 0);
+        if !ok {
+            return shape_err("conv2d", format!("invalid geometry {self:?}"));
+        }
+        Ok(())
+    }
+}
+
+/// A convolution with its weights on the GPU, in the layout its kernel reads.
+pub struct Conv2d {
+    pub desc: Conv2dDesc,
+    weight: Tensor,
+    bias: Option<Tensor>,
+    core: Option<MatmulCore>,
+}
+
+impl Conv2d {
+    /// `weight` in PyTorch's `[cout, cin/groups, kh, kw]` layout (fold any BatchNorm into it first).
+    pub fn new(gpu: &Gpu, desc: Conv2dDesc, weight: &[f32], bias: Option<&[f32]>) -> Result<Conv2d> {
+        desc.validate()?;
+        let [kh, kw] = desc.kernel;
+        let cg = desc.cin / desc.groups;
+        if weight.len() != desc.cout * cg * kh * kw || bias.is_some_and(|b| b.len() != desc.cout) {
+            return shape_err(
+                "conv2d",
+                format!(
+                    "weight of {} values for [{}, {cg}, {kh}, {kw}] (or a bias not of {})",
+                    weight.len(),
+                    desc.cout,
+                    desc.cout
+                ),
+            );
+        }
+        let direct = desc.cout / desc.groups < DIRECT_BELOW;
+        let weight = if direct {
+            gpu.upload(weight, &[desc.cout, cg, kh, kw])?
+        } else {
+            // [cout, cg, kh, kw] -> [cout, kh, kw, cg]: the implicit GEMM's k runs over ci fastest.
+            let mut t = vec![0.0; weight.len()];
+            for co in 0..desc.cout {
+                for ci in 0..cg {
+                    for tap in 0..kh * kw {
+                        t[(co * kh * kw + tap) * cg + ci] = weight[(co * cg + ci) * kh * kw + tap];
+                    }
+                }
+            }
+            gpu.upload(&t, &[desc.cout, kh, kw, cg])?
+        };
+        let bias = bias.map(|b| gpu.upload(b, &[desc.cout])).transpose()?;
+        let core = (!direct).then(|| MatmulCore::for_gpu(gpu));
+        Ok(Conv2d { desc, weight, bias, core })
+    }
+
+    /// Forces a matmul core (implicit-GEMM convolutions only).
+    pub fn with_core(mut self, core: MatmulCore) -> Conv2d {
+        if self.core.is_some() {
+            self.core = Some(core);
+        }
+        self
+    }
+
+    /// `out [cout, ho, wo] = epilogue(conv(x [cin, h, w]) + bias)`; `epi.bias` must be unset.
+    pub fn kernel(&self, gpu: &Gpu, x: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
+        const OP: &str = "conv2d";
+        check_nonempty(OP, &[x, out])?;
+        let d = &self.desc;
+        let (c, h, w) = match *x.shape() {
+            [c, h, w] | [1, c, h, w] => (c, h, w),
+            ref s => return shape_err(OP, format!("input must be [C, H, W], got {s:?}")),
+        };
+        let (ho, wo) = d.out_size(h, w)?;
+        if c != d.cin || out.numel() != d.cout * ho * wo {
+            return shape_err(
+                OP,
+                format!(
+                    "input {:?} / output {:?} do not fit {d:?} (expected output [{}, {ho}, {wo}])",
+                    x.shape(),
+                    out.shape(),
+                    d.cout
+                ),
+            );
+        }
+        if epi.bias.is_some() {
+            return shape_err(OP, "the epilogue bias is the layer's own".to_string());
+        }
+        let mut epi = epi.clone();
+        epi.bias = self.bias.clone();
+        let params = [
+            d.cin,
+            h,
+            w,
+            d.cout,
+            ho,
+            wo,
+            d.kernel[0],
+            d.kernel[1],
+            d.stride[0],
+            d.stride[1],
+            d.padding[0],
+            d.padding[1],
+            d.dilation[0],
+            d.dilation[1],
+            d.groups,
+            x.offset(),
+            out.offset(),
+            epi.res_offset(),
+        ]
+        .into_iter()
+        .map(|v| idx(OP, v))
+        .collect::<Result<Vec<u32>>>()?;
+        match self.core {
+            Some(core) => MatmulLaunch {
+                op: OP,
+                shaders: &SHADERS,
+                core,
+                m: d.cout / d.groups,
+                n: ho * wo,
+                groups: d.groups,
+                channels: d.cout,
+                constants: vec![],
+                params,
+            }
+            .kernel(gpu, &self.weight, x, out, &epi),
+            None => {
+                let label = format!("conv2d_direct {}->{} {:?} g{}", d.cin, d.cout, d.kernel, d.groups);
+                let grid = gpu.grid((d.cout * ho * wo).div_ceil(256) as u64)?;
+                epilogue_kernel(
+                    gpu,
+                    OP,
+                    label,
+                    &DIRECT_SHADER,
+                    vec![],
+                    &params,
+                    [&self.weight, x, out],
+                    &epi,
+                    d.cout,
+                    grid,
+                )
+            }
+        }
+    }
+}
+
+/// Tolerance of a convolution whose dot products have `k` terms of inputs in [-1, 1] (as the GEMM's).
+pub fn tolerance(k: usize) -> Tol {
+    super::gemm::tolerance(k)
+}
+
+/// A 3x3 convolution 32 -> 48 on 40x36 with bias and ReLU, and a depthwise 3x3.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let mut rng = Rng::new(12);
+    let (h, w) = (40, 36);
+    let d = Conv2dDesc::square(32, 48, 3, 1, 1);
+    let x = rng.vec(32 * h * w, -1.0, 1.0);
+    let wt = rng.vec(48 * 32 * 9, -1.0, 1.0);
+    let b = rng.vec(48, -1.0, 1.0);
+    let conv = Conv2d::new(gpu, d, &wt, Some(&b))?;
+    let xt = gpu.upload(&x, &[32, h, w])?;
+    let out = gpu.zeros(&[48, h, w], DType::F32)?;
+    let k = conv.kernel(gpu, &xt, &out, &Epilogue::act(super::elementwise::Act::Relu))?;
+    let want: Vec<f32> = reference::conv2d(&d, &x, h, w, &wt, Some(&b)).into_iter().map(|v| v.max(0.0)).collect();
+    run_check(gpu, &format!("conv2d 3x3 32->48 {h}x{w} bias+relu"), &[&k], &out, &want, tolerance(32 * 9))
+}

@@ -1,0 +1,161 @@
+//! GEMM and Linear (`shaders/gemm.wgsl` on either matmul core) with the fused epilogue.
+
+use super::matmul::{idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
+use super::{check_nonempty, run_check, Check};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Tensor};
+use crate::reference::{gemm as reference, Rng, Tol};
+
+pub const SHADERS: MatmulShaders = crate::matmul_shaders!("gemm", "../../shaders/gemm.wgsl");
+
+/// Which axis of the output the epilogue's per-channel vectors follow.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChannelAxis {
+    /// Rows (`m`): a convolution's output channels.
+    Rows = 0,
+    /// Columns (`n`): a Linear layer's output features.
+    Cols = 1,
+}
+
+/// `out[g] = epilogue(op(a[g]) * op(b[g]))`, row-major; `a` is `[(G,) M, K]` (`[(G,) K, M]` when
+/// `trans_a`), `b` is `[(G,) K, N]` (`[(G,) N, K]` when `trans_b`), `out` is `[(G,) M, N]`.
+#[derive(Clone, Copy, Debug)]
+pub struct GemmDesc {
+    pub trans_a: bool,
+    pub trans_b: bool,
+    pub channels: ChannelAxis,
+    pub core: Option<MatmulCore>,
+}
+
+impl Default for GemmDesc {
+    fn default() -> Self {
+        GemmDesc { trans_a: false, trans_b: false, channels: ChannelAxis::Cols, core: None }
+    }
+}
+
+fn dims(op: &'static str, t: &Tensor, what: &str) -> Result<(usize, usize, usize)> {
+    match *t.shape() {
+        [r, c] => Ok((1, r, c)),
+        [g, r, c] => Ok((g, r, c)),
+        ref s => shape_err(op, format!("{what} must be 2-D or 3-D, got {s:?}")),
+    }
+}
+
+pub fn gemm(gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, desc: &GemmDesc, epi: &Epilogue) -> Result<Kernel> {
+    const OP: &str = "gemm";
+    check_nonempty(OP, &[a, b, out])?;
+    let (ga, ar, ac) = dims(OP, a, "a")?;
+    let (gb, br, bc) = dims(OP, b, "b")?;
+    let (gc, m, n) = dims(OP, out, "out")?;
+    let (am, k) = if desc.trans_a { (ac, ar) } else { (ar, ac) };
+    let (bk, bn) = if desc.trans_b { (bc, br) } else { (br, bc) };
+    if am != m || bn != n || bk != k || ga != gc || (gb != gc && gb != 1) {
+        return shape_err(
+            OP,
+            format!(
+                "a {:?}{} x b {:?}{} does not give out {:?}",
+                a.shape(),
+                if desc.trans_a { "ᵀ" } else { "" },
+                b.shape(),
+                if desc.trans_b { "ᵀ" } else { "" },
+                out.shape()
+            ),
+        );
+    }
+    let (a_sm, a_sk) = if desc.trans_a { (1, m) } else { (k, 1) };
+    let (b_sk, b_sn) = if desc.trans_b { (1, k) } else { (n, 1) };
+    // A b without a group dimension is shared by every group (e.g. one weight for a batch).
+    let b_sg = if gb == 1 { 0 } else { k * n };
+    let params =
+        [m, n, k, gc, a.offset(), m * k, a_sm, a_sk, b.offset(), b_sg, b_sk, b_sn, out.offset(), epi.res_offset()]
+            .into_iter()
+            .map(|v| idx(OP, v))
+            .collect::<Result<Vec<u32>>>()?;
+    let channels = if desc.channels == ChannelAxis::Rows { m } else { n };
+    MatmulLaunch {
+        op: OP,
+        shaders: &SHADERS,
+        core: desc.core.unwrap_or_else(|| MatmulCore::for_gpu(gpu)),
+        m,
+        n,
+        groups: gc,
+        channels,
+        constants: vec![("CH_AXIS", desc.channels as u32 as f64)],
+        params,
+    }
+    .kernel(gpu, a, b, out, epi)
+}
+
+/// A Linear layer `y = x Wᵀ + bias` over rows of a channels-last `[L, in]` input. The weight is
+/// given in PyTorch's `[out, in]` layout and stored transposed (`[in, out]`) so the GEMM reads it as vec4s.
+pub struct Linear {
+    pub in_features: usize,
+    pub out_features: usize,
+    weight_t: Tensor,
+    bias: Option<Tensor>,
+}
+
+impl Linear {
+    pub fn new(
+        gpu: &Gpu,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        out_features: usize,
+        in_features: usize,
+    ) -> Result<Linear> {
+        if weight.len() != out_features * in_features || bias.is_some_and(|b| b.len() != out_features) {
+            return shape_err(
+                "linear",
+                format!("weight of {} values for [{out_features}, {in_features}]", weight.len()),
+            );
+        }
+        let mut t = vec![0.0; weight.len()];
+        for o in 0..out_features {
+            for i in 0..in_features {
+                t[i * out_features + o] = weight[o * in_features + i];
+            }
+        }
+        Ok(Linear {
+            in_features,
+            out_features,
+            weight_t: gpu.upload(&t, &[in_features, out_features])?,
+            bias: bias.map(|b| gpu.upload(b, &[out_features])).transpose()?,
+        })
+    }
+
+    /// `out [L, out] = epilogue(x [L, in] Wᵀ + bias)`; `epi.bias` must be unset (the layer's own bias is used).
+    pub fn kernel(&self, gpu: &Gpu, x: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
+        let mut epi = epi.clone();
+        if epi.bias.is_some() {
+            return shape_err("linear", "the epilogue bias is the layer's own".to_string());
+        }
+        epi.bias = self.bias.clone();
+        gemm(gpu, x, &self.weight_t, out, &GemmDesc::default(), &epi)
+    }
+}
+
+/// Tolerance of a K-term f32 dot product against an f64 reference: the error of f32 accumulation
+/// grows like sqrt(K) ulps of the partial sums' magnitude; inputs in [-1, 1] keep sums O(sqrt(K)).
+pub fn tolerance(k: usize) -> Tol {
+    let s = (k as f32).sqrt();
+    Tol { abs: 2e-6 * s * s.max(1.0), rel: 1e-5 }
+}
+
+/// A 256 x 192 x 320 product with bias and ReLU on the chosen core.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let (m, n, k) = (256, 192, 320);
+    let mut rng = Rng::new(11);
+    let a = rng.vec(m * k, -1.0, 1.0);
+    let b = rng.vec(k * n, -1.0, 1.0);
+    let bias = rng.vec(n, -1.0, 1.0);
+    let (at, bt, biast) = (gpu.upload(&a, &[m, k])?, gpu.upload(&b, &[k, n])?, gpu.upload(&bias, &[n])?);
+    let out = gpu.zeros(&[m, n], DType::F32)?;
+    let epi = Epilogue::act(super::elementwise::Act::Relu).with_bias(&biast);
+    let kern = gemm(gpu, &at, &bt, &out, &GemmDesc::default(), &epi)?;
+    let mut want = reference::matmul(&a, &b, m, n, k, false, false);
+    for (i, v) in want.iter_mut().enumerate() {
+        *v = (*v + bias[i % n]).max(0.0);
+    }
+    let core = MatmulCore::for_gpu(gpu);
+    run_check(gpu, &format!("gemm {m}x{n}x{k} bias+relu ({core:?})"), &[&kern], &out, &want, tolerance(k))
+}

@@ -1,0 +1,252 @@
+//! What the matrix-product operators (gemm, conv2d, conv_transpose2d) share: the two register-blocked
+//! cores (`shaders/matmul_subgroup.wgsl`, `shaders/matmul_tiled.wgsl`), the choice between them per
+//! adapter, and the fused epilogue (`shaders/matmul_epilogue.wgsl`).
+//!
+//! Each operator is one WGSL "operand part" (its params, `load_a`, `load_b4`, `store`) composed with
+//! either core, so blocking and sharing strategies live in one place.
+
+use super::elementwise::Act;
+use crate::error::{shape_err, Error, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+
+pub const EPILOGUE: &str = include_str!("../../shaders/matmul_epilogue.wgsl");
+pub const SUBGROUP_CORE: &str = include_str!("../../shaders/matmul_subgroup.wgsl");
+pub const TILED_CORE: &str = include_str!("../../shaders/matmul_tiled.wgsl");
+
+/// Environment variable forcing a core: `subgroup` or `tiled`.
+pub const MATMUL_ENV: &str = "BEVDILATION_MATMUL";
+
+/// How a workgroup shares operands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MatmulCore {
+    /// A shared across a subgroup by shuffles, no workgroup memory (fastest on lavapipe, see ENGINE.md).
+    Subgroup,
+    /// A and B staged in workgroup memory (the standard for discrete GPUs; needs no subgroups).
+    Tiled,
+}
+
+impl MatmulCore {
+    /// The cores this device can run.
+    pub fn available(gpu: &Gpu) -> Vec<MatmulCore> {
+        let mut v = vec![MatmulCore::Tiled];
+        if matches!(gpu.subgroup_size(), Some(4 | 8 | 16)) {
+            v.insert(0, MatmulCore::Subgroup);
+        }
+        v
+    }
+
+    /// The core to use: [`MATMUL_ENV`] when set to an available core, else subgroup sharing on CPU
+    /// adapters that have it and workgroup-memory tiling everywhere else.
+    pub fn for_gpu(gpu: &Gpu) -> MatmulCore {
+        let avail = MatmulCore::available(gpu);
+        let forced = match std::env::var(MATMUL_ENV).as_deref() {
+            Ok("subgroup") => Some(MatmulCore::Subgroup),
+            Ok("tiled") => Some(MatmulCore::Tiled),
+            _ => None,
+        };
+        match forced {
+            Some(c) if avail.contains(&c) => c,
+            _ if gpu.is_cpu() && avail.contains(&MatmulCore::Subgroup) => MatmulCore::Subgroup,
+            _ => MatmulCore::Tiled,
+        }
+    }
+}
+
+/// An operand part composed with both cores.
+#[derive(Clone, Copy, Debug)]
+pub struct MatmulShaders {
+    pub subgroup: Shader,
+    pub tiled: Shader,
+}
+
+impl MatmulShaders {
+    pub fn get(&self, core: MatmulCore) -> &Shader {
+        match core {
+            MatmulCore::Subgroup => &self.subgroup,
+            MatmulCore::Tiled => &self.tiled,
+        }
+    }
+    pub fn both(&self) -> [Shader; 2] {
+        [self.subgroup, self.tiled]
+    }
+}
+
+/// Builds the [`MatmulShaders`] of an operand part: `matmul_shaders!("gemm", "../../shaders/gemm.wgsl")`.
+#[macro_export]
+#[doc(hidden)]
+macro_rules! matmul_shaders {
+    ($name:literal, $file:literal) => {
+        $crate::ops::matmul::MatmulShaders {
+            subgroup: $crate::gpu::Shader {
+                name: concat!($name, "+subgroup"),
+                parts: &[
+                    $crate::gpu::ACTIVATION,
+                    $crate::ops::matmul::EPILOGUE,
+                    include_str!($file),
+                    $crate::ops::matmul::SUBGROUP_CORE,
+                ],
+            },
+            tiled: $crate::gpu::Shader {
+                name: concat!($name, "+tiled"),
+                parts: &[
+                    $crate::gpu::ACTIVATION,
+                    $crate::ops::matmul::EPILOGUE,
+                    include_str!($file),
+                    $crate::ops::matmul::TILED_CORE,
+                ],
+            },
+        }
+    };
+}
+
+/// Where a residual is added: before the activation (`relu(bn(conv(x)) + x)`) or after it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResidualAt {
+    BeforeAct = 1,
+    AfterAct = 2,
+}
+
+/// What runs on each output value before it is stored:
+/// `post(act(acc + bias[ch] + residual?) + residual?)`, `post(v) = v * scale[ch] + shift[ch]`.
+#[derive(Clone, Debug)]
+pub struct Epilogue {
+    pub act: Act,
+    /// One value per output channel.
+    pub bias: Option<Tensor>,
+    /// A tensor shaped like the output.
+    pub residual: Option<(Tensor, ResidualAt)>,
+    /// Per-channel `(scale, shift)`, e.g. a BatchNorm that follows an add.
+    pub post: Option<(Tensor, Tensor)>,
+}
+
+impl Default for Epilogue {
+    fn default() -> Self {
+        Epilogue { act: Act::None, bias: None, residual: None, post: None }
+    }
+}
+
+impl Epilogue {
+    pub fn act(act: Act) -> Epilogue {
+        Epilogue { act, ..Default::default() }
+    }
+    pub fn with_bias(mut self, bias: &Tensor) -> Epilogue {
+        self.bias = Some(bias.clone());
+        self
+    }
+    pub fn with_residual(mut self, res: &Tensor, at: ResidualAt) -> Epilogue {
+        self.residual = Some((res.clone(), at));
+        self
+    }
+    pub fn with_post(mut self, scale: &Tensor, shift: &Tensor) -> Epilogue {
+        self.post = Some((scale.clone(), shift.clone()));
+        self
+    }
+
+    fn constants(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("ACT", self.act.code()),
+            ("HAS_BIAS", self.bias.is_some() as u32 as f64),
+            ("RES", self.residual.as_ref().map_or(0.0, |(_, at)| *at as u32 as f64)),
+            ("HAS_POST", self.post.is_some() as u32 as f64),
+        ]
+    }
+
+    /// Checks the epilogue tensors against an output of `out_numel` elements and `channels` channels.
+    fn validate(&self, op: &'static str, out_numel: usize, channels: usize) -> Result<()> {
+        let per_channel = |t: &Tensor, what: &str| -> Result<()> {
+            if t.dtype() != DType::F32 || t.numel() != channels || t.offset() != 0 {
+                return shape_err(
+                    op,
+                    format!("{what} must be a standalone f32 tensor of {channels} values, got {:?}", t.shape()),
+                );
+            }
+            Ok(())
+        };
+        if let Some(b) = &self.bias {
+            per_channel(b, "bias")?;
+        }
+        if let Some((s, t)) = &self.post {
+            per_channel(s, "post scale")?;
+            per_channel(t, "post shift")?;
+        }
+        if let Some((r, _)) = &self.residual {
+            if r.dtype() != DType::F32 || r.numel() != out_numel {
+                return shape_err(
+                    op,
+                    format!("residual {:?} does not match an output of {out_numel} elements", r.shape()),
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Element offset of the residual window (0 without one).
+    pub(crate) fn res_offset(&self) -> usize {
+        self.residual.as_ref().map_or(0, |(r, _)| r.offset())
+    }
+}
+
+/// The shape of one matrix product launch: `groups` products of `m x k` by `k x n`.
+pub(crate) struct MatmulLaunch<'a> {
+    pub op: &'static str,
+    pub shaders: &'a MatmulShaders,
+    pub core: MatmulCore,
+    pub m: usize,
+    pub n: usize,
+    pub groups: usize,
+    /// Output channels (length of the bias / post vectors).
+    pub channels: usize,
+    pub constants: Vec<(&'static str, f64)>,
+    pub params: Vec<u32>,
+}
+
+impl MatmulLaunch<'_> {
+    /// Prepares the kernel with bindings a, b, out, bias, residual, post scale, post shift.
+    pub fn kernel(self, gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
+        let mut constants = self.constants;
+        if self.core == MatmulCore::Subgroup {
+            let sg = gpu.subgroup_size().ok_or_else(|| Error::Invalid("subgroup core without subgroups".into()))?;
+            constants.push(("SG", sg as f64));
+        }
+        let tiles = self.m.div_ceil(64) * self.n.div_ceil(64) * self.groups;
+        let label = format!("{} {}x{}x{} ({:?})", self.op, self.groups, self.m, self.n, self.core);
+        let shader = self.shaders.get(self.core);
+        let grid = gpu.grid(tiles as u64)?;
+        epilogue_kernel(gpu, self.op, label, shader, constants, &self.params, [a, b, out], epi, self.channels, grid)
+    }
+}
+
+/// Prepares a kernel of a shader that ends in `matmul_epilogue.wgsl`: bindings a, b, out, bias,
+/// residual, post scale, post shift (absent ones bound to a dummy), the epilogue's constants added.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn epilogue_kernel(
+    gpu: &Gpu,
+    op: &'static str,
+    label: String,
+    shader: &Shader,
+    mut constants: Vec<(&'static str, f64)>,
+    params: &[u32],
+    [a, b, out]: [&Tensor; 3],
+    epi: &Epilogue,
+    channels: usize,
+    grid: crate::gpu::Grid,
+) -> Result<Kernel> {
+    epi.validate(op, out.numel(), channels)?;
+    for (what, t) in [("a", a), ("b", b), ("out", out)] {
+        if t.dtype() != DType::F32 {
+            return shape_err(op, format!("{what} must be f32, got {:?}", t.dtype()));
+        }
+    }
+    constants.extend(epi.constants());
+    let pipeline = gpu.pipeline(shader, "main", &constants)?;
+    let dummy = gpu.zeros(&[4], DType::F32)?;
+    let bias = epi.bias.as_ref().unwrap_or(&dummy);
+    let res = epi.residual.as_ref().map_or(&dummy, |(r, _)| r);
+    let (scale, shift) = epi.post.as_ref().map_or((&dummy, &dummy), |(s, t)| (s, t));
+    gpu.kernel(label, pipeline, params, &[a, b, out, bias, res, scale, shift], grid)
+}
+
+/// u32 params must hold every index: reject tensors past 2^32 elements.
+pub(crate) fn idx(op: &'static str, v: usize) -> Result<u32> {
+    u32::try_from(v).map_err(|_| Error::Shape { op, msg: format!("{v} does not fit the shader's 32-bit indices") })
+}

@@ -1,0 +1,105 @@
+//! conv2d (implicit GEMM on every matmul core, and the direct kernel) against reference::conv2d:
+//! the model's geometries (3x3, 1x1, 5x5/4, 7x7/2, strided), dilation, groups, depthwise, 1x1 maps,
+//! channel counts that are not multiples of 4, windows, epilogues, bad shapes.
+mod common;
+
+use bevdilation::ops::conv2d::{tolerance, Conv2d, Conv2dDesc};
+use bevdilation::ops::elementwise::Act;
+use bevdilation::ops::matmul::{Epilogue, MatmulCore, ResidualAt};
+use bevdilation::reference::{conv2d::conv2d, Rng};
+use bevdilation::DType;
+use common::{assert_close, gpu};
+
+fn check(d: Conv2dDesc, h: usize, w: usize, core: Option<MatmulCore>, seed: u64) {
+    let gpu = gpu();
+    let mut rng = Rng::new(seed);
+    let x = rng.vec(d.cin * h * w, -1.0, 1.0);
+    let wt = rng.vec(d.cout * d.cin / d.groups * d.kernel[0] * d.kernel[1], -1.0, 1.0);
+    let b = rng.vec(d.cout, -1.0, 1.0);
+    let mut conv = Conv2d::new(gpu, d, &wt, Some(&b)).unwrap();
+    if let Some(c) = core {
+        conv = conv.with_core(c);
+    }
+    let (ho, wo) = d.out_size(h, w).unwrap();
+    let xt = gpu.upload(&x, &[d.cin, h, w]).unwrap();
+    let out = gpu.zeros(&[d.cout, ho, wo], DType::F32).unwrap();
+    gpu.run(&[&conv.kernel(gpu, &xt, &out, &Epilogue::default()).unwrap()]).unwrap();
+    let want = conv2d(&d, &x, h, w, &wt, Some(&b));
+    let k = d.cin / d.groups * d.kernel[0] * d.kernel[1];
+    assert_close(gpu, &out, &want, tolerance(k), &format!("{d:?} on {h}x{w} ({core:?})"));
+}
+
+#[test]
+fn model_geometries_on_every_core() {
+    let mut seed = 100;
+    for core in MatmulCore::available(gpu()) {
+        for (d, h, w) in [
+            (Conv2dDesc::square(19, 21, 3, 1, 1), 13, 11), // 3x3, odd channels, odd map
+            (Conv2dDesc::square(17, 33, 1, 1, 0), 9, 7),   // 1x1 lateral
+            (Conv2dDesc::square(8, 32, 5, 4, 2), 23, 30),  // lidar_input_net 5x5/4
+            (Conv2dDesc::square(3, 16, 7, 2, 3), 21, 18),  // ResNet stem 7x7/2
+            (Conv2dDesc::square(24, 40, 3, 2, 1), 15, 16), // stride-2 3x3
+            (Conv2dDesc::square(5, 70, 3, 1, 1), 1, 1),    // 1x1 map
+            (Conv2dDesc::square(6, 18, 1, 2, 0), 9, 9),    // 1x1 stride-2 downsample
+        ] {
+            seed += 1;
+            check(d, h, w, Some(core), seed);
+        }
+        let dil =
+            Conv2dDesc { dilation: [2, 3], padding: [2, 3], kernel: [3, 3], ..Conv2dDesc::square(7, 20, 3, 1, 1) };
+        check(dil, 12, 14, Some(core), 150);
+        let rect = Conv2dDesc { kernel: [3, 1], padding: [1, 0], stride: [2, 1], ..Conv2dDesc::square(9, 17, 1, 1, 0) };
+        check(rect, 10, 6, Some(core), 151);
+        let grouped = Conv2dDesc { groups: 2, ..Conv2dDesc::square(10, 36, 3, 1, 1) };
+        check(grouped, 8, 9, Some(core), 152);
+    }
+}
+
+#[test]
+fn depthwise_and_small_groups_use_the_direct_kernel() {
+    for (d, h, w) in [
+        (Conv2dDesc { groups: 12, ..Conv2dDesc::square(12, 12, 3, 1, 1) }, 11, 13), // depthwise 3x3
+        (Conv2dDesc { groups: 3, ..Conv2dDesc::square(6, 9, 3, 2, 1) }, 7, 8),      // 3 outputs per group
+        (Conv2dDesc::square(4, 1, 1, 1, 0), 5, 6),                                  // -> 1 channel (a logit head)
+        (Conv2dDesc::square(1, 8, 1, 1, 0), 6, 5),                                  // 1 -> 8 (lidar_input_net)
+        (Conv2dDesc { groups: 5, ..Conv2dDesc::square(5, 5, 3, 1, 1) }, 1, 1),      // depthwise on a 1x1 map
+    ] {
+        check(d, h, w, None, 200 + d.cout as u64);
+    }
+}
+
+#[test]
+fn epilogue_residual_into_a_channel_window() {
+    // conv -> + residual -> ReLU written into channels 3.. of a concatenation buffer.
+    let gpu = gpu();
+    let d = Conv2dDesc::square(16, 20, 3, 1, 1);
+    let (h, w) = (6, 7);
+    let mut rng = Rng::new(300);
+    let x = rng.vec(16 * h * w, -1.0, 1.0);
+    let wt = rng.vec(20 * 16 * 9, -1.0, 1.0);
+    let res = rng.vec(20 * h * w, -1.0, 1.0);
+    let conv = Conv2d::new(gpu, d, &wt, None).unwrap();
+    let (xt, rt) = (gpu.upload(&x, &[16, h, w]).unwrap(), gpu.upload(&res, &[20, h, w]).unwrap());
+    let cat = gpu.zeros(&[23, h, w], DType::F32).unwrap();
+    let view = cat.view(3 * h * w, &[20, h, w]).unwrap();
+    let epi = Epilogue::act(Act::Relu).with_residual(&rt, ResidualAt::BeforeAct);
+    gpu.run(&[&conv.kernel(gpu, &xt, &view, &epi).unwrap()]).unwrap();
+    let mut want = vec![0.0; 3 * h * w];
+    want.extend(conv2d(&d, &x, h, w, &wt, None).iter().zip(&res).map(|(c, r)| (c + r).max(0.0)));
+    assert_close(gpu, &cat, &want, tolerance(16 * 9), "residual + relu into a window");
+}
+
+#[test]
+fn bad_geometry_is_an_error() {
+    let gpu = gpu();
+    let d = Conv2dDesc::square(4, 8, 3, 1, 0);
+    assert!(Conv2d::new(gpu, d, &[0.0; 10], None).is_err(), "weight size");
+    assert!(Conv2d::new(gpu, Conv2dDesc { groups: 3, ..d }, &[0.0; 8 * 4 * 9], None).is_err(), "groups");
+    let conv = Conv2d::new(gpu, d, &[0.0; 8 * 4 * 9], None).unwrap();
+    let x = gpu.zeros(&[4, 2, 2], DType::F32).unwrap();
+    let out = gpu.zeros(&[8, 1, 1], DType::F32).unwrap();
+    let e = conv.kernel(gpu, &x, &out, &Epilogue::default()).unwrap_err().to_string();
+    assert!(e.contains("smaller than the kernel"), "{e}");
+    let x = gpu.zeros(&[5, 4, 4], DType::F32).unwrap();
+    assert!(conv.kernel(gpu, &x, &out, &Epilogue::default()).is_err(), "channels");
+}

@@ -2,8 +2,8 @@
 // out[co, oy, ox] = sum over (ky, kx, ci) of w[co, ky, kx, ci] * x[g*cg + ci, oy*sh - ph + ky*dh, ox*sw - pw + kx*dw]
 // (zeros outside the image), then the fused epilogue with channel co.
 // GEMM view: rows m = output channel within the group (mg = cout / groups), columns n = oy*wo + ox,
-// k = (ky*kw + kx)*cg + ci. The weight is stored [cout, kh, kw, cg] (permuted from PyTorch's
-// [cout, cg, kh, kw] at load) so A rows are contiguous; B is gathered from the image on the fly.
+// k = (ky*kw + kx)*cg + ci. The weight is stored [cout, kh*kw*cg padded to a multiple of 4] (permuted
+// from PyTorch's [cout, cg, kh, kw] at load) so A rows are contiguous vec4s; B is gathered from the image.
 // Single image (batch 1): x at x_off as [cin, h, w], out at out_off as [cout, ho, wo].
 
 struct Params {
@@ -15,52 +15,54 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> wt: array<f32>;
+@group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> x: array<f32>;
 
 fn mm_dims() -> vec4<u32> {
     return vec4<u32>(p.cout / p.groups, p.ho * p.wo, (p.cin / p.groups) * p.kh * p.kw, p.groups);
 }
 
+// Weight rows are padded with zeros to a multiple of 4 (kp) so they can be read as vec4s.
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
     let d = mm_dims();
-    if (m >= d.x || k >= d.z) {
+    let kp = (d.z + 3u) & ~3u;
+    let i = (g * d.x + m) * kp + k;
+    return select(0.0, wt[min(i >> 2u, arrayLength(&wt) - 1u)][i & 3u], m < d.x && k < kp);
+}
+
+fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
+    let d = mm_dims();
+    let kp = (d.z + 3u) & ~3u;
+    let i = (g * d.x + m) * kp + k;
+    return select(vec4<f32>(0.0), wt[min(i >> 2u, arrayLength(&wt) - 1u)], m < d.x && k < kp);
+}
+
+// Input value for output pixel n at tap (ky, kx) of input plane `plane`; 0 in the padding or past the end.
+fn tap(plane: u32, n: u32, iy0: i32, ix0: i32) -> f32 {
+    let oy = n / p.wo;
+    let ox = n - oy * p.wo;
+    let iy = i32(oy * p.sh) + iy0;
+    let ix = i32(ox * p.sw) + ix0;
+    if (n >= p.ho * p.wo || iy < 0 || iy >= i32(p.h) || ix < 0 || ix >= i32(p.w)) {
         return 0.0;
     }
-    return wt[(g * d.x + m) * d.z + k];
+    return x[plane + u32(iy) * p.w + u32(ix)];
 }
 
 fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {
     let cg = p.cin / p.groups;
-    var v = vec4<f32>(0.0);
     if (k >= cg * p.kh * p.kw) {
-        return v;
+        return vec4<f32>(0.0);
     }
-    let tap = k / cg;
-    let ci = k - tap * cg;
-    let ky = tap / p.kw;
-    let kx = tap - ky * p.kw;
+    let t = k / cg;
+    let ci = k - t * cg;
+    let ky = t / p.kw;
+    let kx = t - ky * p.kw;
     let plane = p.x_off + (g * cg + ci) * p.h * p.w;
-    var oy = n / p.wo;
-    var ox = n - oy * p.wo;
     let iy0 = i32(ky * p.dh) - i32(p.ph);
     let ix0 = i32(kx * p.dw) - i32(p.pw);
-    for (var c = 0u; c < 4u; c++) {
-        if (oy >= p.ho) {
-            break;
-        }
-        let iy = i32(oy * p.sh) + iy0;
-        let ix = i32(ox * p.sw) + ix0;
-        if (iy >= 0 && iy < i32(p.h) && ix >= 0 && ix < i32(p.w)) {
-            v[c] = x[plane + u32(iy) * p.w + u32(ix)];
-        }
-        ox += 1u;
-        if (ox == p.wo) {
-            ox = 0u;
-            oy += 1u;
-        }
-    }
-    return v;
+    return vec4<f32>(tap(plane, n, iy0, ix0), tap(plane, n + 1u, iy0, ix0), tap(plane, n + 2u, iy0, ix0),
+                     tap(plane, n + 3u, iy0, ix0));
 }
 
 fn store(g: u32, m: u32, n: u32, v: f32) {

@@ -1,9 +1,12 @@
 // Dense GEMM operands for the matmul cores: per group g, C = A * B then the fused epilogue.
-// A(m, k) = a[a_off + g*a_sg + m*a_sm + k*a_sk]   (row-major: a_sm = K, a_sk = 1; transposed: a_sm = 1, a_sk = M)
-// B(k, n) = b[b_off + g*b_sg + k*b_sk + n*b_sn]   (read as vec4s when b_sn = 1 and the row start is 16-byte aligned)
+// A(m, k) = a[a_off + g*a_sg + m*a_sm + k*a_sk]   (row-major: a_sm = K, a_sk = 1; transposed: a_sm = 1, a_sk = M;
+//                                                  read as vec4s along k when A_VEC4)
+// B(k, n) = b[b_off + g*b_sg + k*b_sk + n*b_sn]   (read as vec4s when B_VEC4)
 // C(m, n) = out[out_off + g*M*N + m*N + n], row-major; the epilogue's channel is m (CH_AXIS 0) or n (CH_AXIS 1).
 
 override CH_AXIS: u32 = 0u;
+// B read as whole vec4s (the host checks b_sn = 1 and that b_off, b_sk, b_sg and N are multiples of 4).
+override B_VEC4: bool = false;
 
 struct Params {
     m: u32, n: u32, k: u32, groups: u32,
@@ -13,7 +16,7 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> a: array<f32>;
+@group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;
 
 fn mm_dims() -> vec4<u32> {
@@ -21,31 +24,31 @@ fn mm_dims() -> vec4<u32> {
 }
 
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
-    if (m >= p.m || k >= p.k) {
-        return 0.0;
-    }
-    return a[p.a_off + g * p.a_sg + m * p.a_sm + k * p.a_sk];
+    // Branch-free: every lane loads (clamped in bounds), lanes outside take 0.
+    let i = p.a_off + g * p.a_sg + m * p.a_sm + k * p.a_sk;
+    return select(0.0, a[min(i >> 2u, arrayLength(&a) - 1u)][i & 3u], m < p.m && k < p.k);
+}
+
+fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
+    // Host-checked when A_VEC4: a_sk = 1 and a_off, a_sg, a_sm (= K) multiples of 4.
+    let i = p.a_off + g * p.a_sg + m * p.a_sm + k;
+    return select(vec4<f32>(0.0), a[min(i >> 2u, arrayLength(&a) - 1u)], m < p.m && k < p.k);
 }
 
 fn b_at(i: u32) -> f32 {
-    return b[i >> 2u][i & 3u];
+    return b[min(i, arrayLength(&b) * 4u - 1u) >> 2u][i & 3u];
 }
 
 fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {
-    if (k >= p.k) {
-        return vec4<f32>(0.0);
-    }
     let i = p.b_off + g * p.b_sg + k * p.b_sk + n * p.b_sn;
-    if (p.b_sn == 1u && (i & 3u) == 0u && n + 3u < p.n) {
-        return b[i >> 2u];
+    if (B_VEC4) {
+        // Host-checked: B rows contiguous, 16-byte aligned, N a multiple of 4, so n < N covers n..n+4.
+        return select(vec4<f32>(0.0), b[min(i >> 2u, arrayLength(&b) - 1u)], k < p.k && n < p.n);
     }
-    var v = vec4<f32>(0.0);
-    for (var c = 0u; c < 4u; c++) {
-        if (n + c < p.n) {
-            v[c] = b_at(i + c * p.b_sn);
-        }
-    }
-    return v;
+    let s = p.b_sn;
+    let ok = k < p.k;
+    return vec4<f32>(select(0.0, b_at(i), ok && n < p.n), select(0.0, b_at(i + s), ok && n + 1u < p.n),
+                     select(0.0, b_at(i + 2u * s), ok && n + 2u < p.n), select(0.0, b_at(i + 3u * s), ok && n + 3u < p.n));
 }
 
 fn store(g: u32, m: u32, n: u32, v: f32) {

@@ -32,3 +32,4 @@ fn epilogue_store(i: u32, ch: u32, acc: f32) {
     }
     out[p.out_off + i] = v;
 }
+

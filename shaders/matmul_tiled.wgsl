@@ -3,7 +3,7 @@
 // load_a(g, m, k), load_b4(g, k, n) and store(g, m, n, value), like matmul_subgroup.wgsl.
 // Workgroup: 256 threads (1-D index t); output tile 64 x 64; K steps of 16 staged in workgroup memory
 // as a_tile[k][row group] and b_tile[k][column group] (vec4s); thread t owns rows 4*(t/16)..+4 and
-// columns 4*(t%16)..+4.
+// columns 4*(t%16)..+4. Accumulators are named variables (private arrays live in memory on llvmpipe).
 
 var<workgroup> a_tile: array<vec4<f32>, 256>;
 var<workgroup> b_tile: array<vec4<f32>, 256>;
@@ -26,10 +26,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let m0 = tm * 64u;
     let n0 = tn * 64u;
 
-    var acc: array<vec4<f32>, 4>;
-    for (var i = 0u; i < 4u; i++) {
-        acc[i] = vec4<f32>(0.0);
-    }
+    var c0 = vec4<f32>(0.0);
+    var c1 = vec4<f32>(0.0);
+    var c2 = vec4<f32>(0.0);
+    var c3 = vec4<f32>(0.0);
     for (var k0 = 0u; k0 < d.z; k0 += 16u) {
         // Thread t stages A[m0 + 4*rg .. +4, k0 + cg] and B[k0 + rg, n0 + 4*cg .. +4].
         let ka = k0 + cg;
@@ -41,23 +41,17 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         for (var kk = 0u; kk < 16u; kk++) {
             let a = a_tile[kk * 16u + rg];
             let b = b_tile[kk * 16u + cg];
-            acc[0] += a.x * b;
-            acc[1] += a.y * b;
-            acc[2] += a.z * b;
-            acc[3] += a.w * b;
+            c0 += a.x * b;
+            c1 += a.y * b;
+            c2 += a.z * b;
+            c3 += a.w * b;
         }
         workgroupBarrier();
     }
     let col = n0 + 4u * cg;
-    for (var i = 0u; i < 4u; i++) {
-        let row = m0 + 4u * rg + i;
-        if (row >= d.x) {
-            break;
-        }
-        for (var c = 0u; c < 4u; c++) {
-            if (col + c < d.y) {
-                store(g, row, col + c, acc[i][c]);
-            }
-        }
-    }
+    let row = m0 + 4u * rg;
+    store4(g, row, col, c0);
+    store4(g, row + 1u, col, c1);
+    store4(g, row + 2u, col, c2);
+    store4(g, row + 3u, col, c3);
 }

@@ -103,3 +103,35 @@ fn bad_geometry_is_an_error() {
     let x = gpu.zeros(&[5, 4, 4], DType::F32).unwrap();
     assert!(conv.kernel(gpu, &x, &out, &Epilogue::default()).is_err(), "channels");
 }
+
+#[test]
+fn conv_transpose_kernel_equals_stride() {
+    use bevdilation::ops::conv_transpose2d::ConvTranspose2d;
+    use bevdilation::reference::conv_transpose2d::conv_transpose2d;
+    let gpu = gpu();
+    let mut seed = 400;
+    for core in MatmulCore::available(gpu) {
+        // The decoders' x2 and x4 upsampling, odd sizes, a 1x1 map, a channel count not a multiple of 4.
+        for (cin, cout, s, h, w) in [(16, 8, 2, 5, 7), (10, 6, 4, 3, 3), (7, 5, 2, 1, 1), (33, 70, 1, 4, 5)] {
+            seed += 1;
+            let mut rng = Rng::new(seed);
+            let x = rng.vec(cin * h * w, -1.0, 1.0);
+            let wt = rng.vec(cin * cout * s * s, -1.0, 1.0);
+            let b = rng.vec(cout, -1.0, 1.0);
+            let res = rng.vec(cout * h * s * w * s, -1.0, 1.0);
+            let de = ConvTranspose2d::new(gpu, cin, cout, s, &wt, Some(&b)).unwrap().with_core(core);
+            let (xt, rt) = (gpu.upload(&x, &[cin, h, w]).unwrap(), gpu.upload(&res, &[res.len()]).unwrap());
+            let out = gpu.zeros(&[cout, h * s, w * s], DType::F32).unwrap();
+            // The DED decoder: ReLU(BN(deconv(x))) + skip.
+            let epi = Epilogue::act(Act::Relu).with_residual(&rt, ResidualAt::AfterAct);
+            gpu.run(&[&de.kernel(gpu, &xt, &out, &epi).unwrap()]).unwrap();
+            let want: Vec<f32> = conv_transpose2d(&x, cin, h, w, &wt, cout, s, Some(&b))
+                .iter()
+                .zip(&res)
+                .map(|(v, r)| v.max(0.0) + r)
+                .collect();
+            assert_close(gpu, &out, &want, tolerance(cin), &format!("{core:?} deconv {cin}->{cout} s{s} {h}x{w}"));
+        }
+    }
+    assert!(ConvTranspose2d::new(gpu, 2, 2, 2, &[0.0; 7], None).is_err());
+}

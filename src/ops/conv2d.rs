@@ -88,16 +88,18 @@ impl Conv2d {
         let weight = if direct {
             gpu.upload(weight, &[desc.cout, cg, kh, kw])?
         } else {
-            // [cout, cg, kh, kw] -> [cout, kh, kw, cg]: the implicit GEMM's k runs over ci fastest.
-            let mut t = vec![0.0; weight.len()];
+            // [cout, cg, kh, kw] -> [cout, kh, kw, cg]: the implicit GEMM's k runs over ci fastest;
+            // rows padded with zeros to a multiple of 4 so the kernel reads them as vec4s.
+            let kp = (kh * kw * cg).next_multiple_of(4);
+            let mut t = vec![0.0; desc.cout * kp];
             for co in 0..desc.cout {
                 for ci in 0..cg {
                     for tap in 0..kh * kw {
-                        t[(co * kh * kw + tap) * cg + ci] = weight[(co * cg + ci) * kh * kw + tap];
+                        t[co * kp + tap * cg + ci] = weight[(co * cg + ci) * kh * kw + tap];
                     }
                 }
             }
-            gpu.upload(&t, &[desc.cout, kh, kw, cg])?
+            gpu.upload(&t, &[desc.cout, kp])?
         };
         let bias = bias.map(|b| gpu.upload(b, &[desc.cout])).transpose()?;
         let core = (!direct).then(|| MatmulCore::for_gpu(gpu));
@@ -170,7 +172,7 @@ impl Conv2d {
                 n: ho * wo,
                 groups: d.groups,
                 channels: d.cout,
-                constants: vec![],
+                constants: vec![("A_VEC4", 1.0)],
                 params,
             }
             .kernel(gpu, &self.weight, x, out, &epi),

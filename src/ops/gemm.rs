@@ -71,6 +71,8 @@ pub fn gemm(gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, desc: &GemmDesc, ep
             .into_iter()
             .map(|v| idx(OP, v))
             .collect::<Result<Vec<u32>>>()?;
+    let a_vec4 = a_sk == 1 && [a.offset(), a_sm, m * k].iter().all(|v| v % 4 == 0);
+    let b_vec4 = b_sn == 1 && [b.offset(), b_sk, b_sg, n].iter().all(|v| v % 4 == 0);
     let channels = if desc.channels == ChannelAxis::Rows { m } else { n };
     MatmulLaunch {
         op: OP,
@@ -80,7 +82,11 @@ pub fn gemm(gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, desc: &GemmDesc, ep
         n,
         groups: gc,
         channels,
-        constants: vec![("CH_AXIS", desc.channels as u32 as f64)],
+        constants: vec![
+            ("CH_AXIS", desc.channels as u32 as f64),
+            ("B_VEC4", b_vec4 as u32 as f64),
+            ("A_VEC4", a_vec4 as u32 as f64),
+        ],
         params,
     }
     .kernel(gpu, a, b, out, epi)

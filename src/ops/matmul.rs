@@ -10,6 +10,7 @@ use crate::error::{shape_err, Error, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
 
 pub const EPILOGUE: &str = include_str!("../../shaders/matmul_epilogue.wgsl");
+pub const COMMON: &str = include_str!("../../shaders/matmul_common.wgsl");
 pub const SUBGROUP_CORE: &str = include_str!("../../shaders/matmul_subgroup.wgsl");
 pub const TILED_CORE: &str = include_str!("../../shaders/matmul_tiled.wgsl");
 
@@ -29,7 +30,8 @@ impl MatmulCore {
     /// The cores this device can run.
     pub fn available(gpu: &Gpu) -> Vec<MatmulCore> {
         let mut v = vec![MatmulCore::Tiled];
-        if matches!(gpu.subgroup_size(), Some(4 | 8 | 16)) {
+        // The subgroup core is written for 8-lane subgroups (lavapipe's).
+        if gpu.subgroup_size() == Some(8) {
             v.insert(0, MatmulCore::Subgroup);
         }
         v
@@ -82,6 +84,7 @@ macro_rules! matmul_shaders {
                 parts: &[
                     $crate::gpu::ACTIVATION,
                     $crate::ops::matmul::EPILOGUE,
+                    $crate::ops::matmul::COMMON,
                     include_str!($file),
                     $crate::ops::matmul::SUBGROUP_CORE,
                 ],
@@ -91,6 +94,7 @@ macro_rules! matmul_shaders {
                 parts: &[
                     $crate::gpu::ACTIVATION,
                     $crate::ops::matmul::EPILOGUE,
+                    $crate::ops::matmul::COMMON,
                     include_str!($file),
                     $crate::ops::matmul::TILED_CORE,
                 ],
@@ -203,10 +207,9 @@ pub(crate) struct MatmulLaunch<'a> {
 impl MatmulLaunch<'_> {
     /// Prepares the kernel with bindings a, b, out, bias, residual, post scale, post shift.
     pub fn kernel(self, gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
-        let mut constants = self.constants;
-        if self.core == MatmulCore::Subgroup {
-            let sg = gpu.subgroup_size().ok_or_else(|| Error::Invalid("subgroup core without subgroups".into()))?;
-            constants.push(("SG", sg as f64));
+        let constants = self.constants;
+        if !MatmulCore::available(gpu).contains(&self.core) {
+            return Err(Error::Invalid(format!("{}: the {:?} core needs 8-lane subgroups", self.op, self.core)));
         }
         let tiles = self.m.div_ceil(64) * self.n.div_ceil(64) * self.groups;
         let label = format!("{} {}x{}x{} ({:?})", self.op, self.groups, self.m, self.n, self.core);

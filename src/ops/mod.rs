@@ -2,6 +2,7 @@
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
 pub mod conv2d;
+pub mod conv_transpose2d;
 pub mod elementwise;
 pub mod gemm;
 pub mod matmul;
@@ -16,6 +17,7 @@ pub fn shaders() -> Vec<Shader> {
     v.extend(gemm::SHADERS.both());
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
+    v.extend(conv_transpose2d::SHADERS.both());
     v
 }
 
@@ -32,7 +34,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check, gemm::self_check, conv2d::self_check]
+    vec![elementwise::self_check, gemm::self_check, conv2d::self_check, conv_transpose2d::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

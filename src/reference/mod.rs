@@ -4,6 +4,7 @@
 //! share no code with the shaders.
 
 pub mod conv2d;
+pub mod conv_transpose2d;
 pub mod elementwise;
 pub mod gemm;
 

@@ -1,0 +1,60 @@
+// ConvTranspose2d with kernel = stride = s and no padding (the BEV decoders' upsampling), NCHW, batch 1,
+// as a GEMM on the matmul cores: every input pixel scatters an s x s block,
+// out[co, iy*s + ky, ix*s + kx] = sum over ci of w[ci, co, ky, kx] * x[ci, iy, ix], then the epilogue (channel co).
+// GEMM view: rows m = (co, ky, kx) (M = cout*s*s), columns n = iy*w + ix, k = ci. The weight is stored
+// [cout*s*s, cin padded to a multiple of 4] (transposed from PyTorch's [cin, cout, s, s] at load); x at x_off as [cin, h, w];
+// out at out_off as [cout, h*s, w*s].
+
+struct Params {
+    cin: u32, h: u32, w: u32, cout: u32,
+    s: u32, x_off: u32, out_off: u32, res_off: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> x: array<vec4<f32>>;
+
+fn mm_dims() -> vec4<u32> {
+    return vec4<u32>(p.cout * p.s * p.s, p.h * p.w, p.cin, 1u);
+}
+
+// Weight rows are padded with zeros to a multiple of 4 (kp) so they can be read as vec4s.
+fn load_a(g: u32, m: u32, k: u32) -> f32 {
+    let kp = (p.cin + 3u) & ~3u;
+    let i = m * kp + k;
+    return select(0.0, wt[min(i >> 2u, arrayLength(&wt) - 1u)][i & 3u], m < p.cout * p.s * p.s && k < kp);
+}
+
+fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
+    let kp = (p.cin + 3u) & ~3u;
+    let i = m * kp + k;
+    return select(vec4<f32>(0.0), wt[min(i >> 2u, arrayLength(&wt) - 1u)], m < p.cout * p.s * p.s && k < kp);
+}
+
+fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {
+    let hw = p.h * p.w;
+    if (k >= p.cin) {
+        return vec4<f32>(0.0);
+    }
+    let i = p.x_off + k * hw + n;
+    if ((i & 3u) == 0u && n + 3u < hw) {
+        return x[i >> 2u];
+    }
+    return vec4<f32>(x_at(i, n < hw), x_at(i + 1u, n + 1u < hw), x_at(i + 2u, n + 2u < hw), x_at(i + 3u, n + 3u < hw));
+}
+
+fn x_at(i: u32, inside: bool) -> f32 {
+    return select(0.0, x[min(i, arrayLength(&x) * 4u - 1u) >> 2u][i & 3u], inside);
+}
+
+fn store(g: u32, m: u32, n: u32, v: f32) {
+    let ss = p.s * p.s;
+    let co = m / ss;
+    let r = m - co * ss;
+    let ky = r / p.s;
+    let kx = r - ky * p.s;
+    let iy = n / p.w;
+    let ix = n - iy * p.w;
+    let wo = p.w * p.s;
+    epilogue_store((co * p.h * p.s + iy * p.s + ky) * wo + ix * p.s + kx, co, v);
+}

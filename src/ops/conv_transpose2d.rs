@@ -1,0 +1,119 @@
+//! ConvTranspose2d with kernel = stride and no padding (the BEV decoders), as a GEMM on the matmul
+//! cores (`shaders/conv_transpose2d.wgsl`) with the fused epilogue.
+
+use super::matmul::{idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
+use super::{check_nonempty, run_check, Check};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Tensor};
+use crate::reference::{conv_transpose2d as reference, Rng};
+
+pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv_transpose2d", "../../shaders/conv_transpose2d.wgsl");
+
+/// A `ConvTranspose2d(cin, cout, kernel_size=s, stride=s)` with its weight on the GPU.
+pub struct ConvTranspose2d {
+    pub cin: usize,
+    pub cout: usize,
+    pub stride: usize,
+    weight: Tensor,
+    bias: Option<Tensor>,
+    core: MatmulCore,
+}
+
+impl ConvTranspose2d {
+    /// `weight` in PyTorch's `[cin, cout, s, s]` layout (fold a following BatchNorm into it first).
+    pub fn new(gpu: &Gpu, cin: usize, cout: usize, s: usize, weight: &[f32], bias: Option<&[f32]>) -> Result<Self> {
+        if cin == 0
+            || cout == 0
+            || s == 0
+            || weight.len() != cin * cout * s * s
+            || bias.is_some_and(|b| b.len() != cout)
+        {
+            return shape_err(
+                "conv_transpose2d",
+                format!("weight of {} values for [{cin}, {cout}, {s}, {s}] (bias must have {cout})", weight.len()),
+            );
+        }
+        // [cin, cout*s*s] -> [cout*s*s, cin], rows padded with zeros to a multiple of 4 (read as vec4s).
+        let m = cout * s * s;
+        let kp = cin.next_multiple_of(4);
+        let mut t = vec![0.0; m * kp];
+        for ci in 0..cin {
+            for r in 0..m {
+                t[r * kp + ci] = weight[ci * m + r];
+            }
+        }
+        Ok(ConvTranspose2d {
+            cin,
+            cout,
+            stride: s,
+            weight: gpu.upload(&t, &[m, kp])?,
+            bias: bias.map(|b| gpu.upload(b, &[cout])).transpose()?,
+            core: MatmulCore::for_gpu(gpu),
+        })
+    }
+
+    pub fn with_core(mut self, core: MatmulCore) -> Self {
+        self.core = core;
+        self
+    }
+
+    /// `out [cout, h*s, w*s] = epilogue(deconv(x [cin, h, w]) + bias)`; `epi.bias` must be unset.
+    pub fn kernel(&self, gpu: &Gpu, x: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
+        const OP: &str = "conv_transpose2d";
+        check_nonempty(OP, &[x, out])?;
+        let (c, h, w) = match *x.shape() {
+            [c, h, w] | [1, c, h, w] => (c, h, w),
+            ref s => return shape_err(OP, format!("input must be [C, H, W], got {s:?}")),
+        };
+        let s = self.stride;
+        if c != self.cin || out.numel() != self.cout * h * s * w * s {
+            return shape_err(
+                OP,
+                format!(
+                    "input {:?} / output {:?} do not fit {}->{} stride {s}",
+                    x.shape(),
+                    out.shape(),
+                    self.cin,
+                    self.cout
+                ),
+            );
+        }
+        if epi.bias.is_some() {
+            return shape_err(OP, "the epilogue bias is the layer's own".to_string());
+        }
+        let mut epi = epi.clone();
+        epi.bias = self.bias.clone();
+        let params = [self.cin, h, w, self.cout, s, x.offset(), out.offset(), epi.res_offset()]
+            .into_iter()
+            .map(|v| idx(OP, v))
+            .collect::<Result<Vec<u32>>>()?;
+        MatmulLaunch {
+            op: OP,
+            shaders: &SHADERS,
+            core: self.core,
+            m: self.cout * s * s,
+            n: h * w,
+            groups: 1,
+            channels: self.cout,
+            constants: vec![("A_VEC4", 1.0)],
+            params,
+        }
+        .kernel(gpu, &self.weight, x, out, &epi)
+    }
+}
+
+/// A 64 -> 32 stride-2 deconvolution of a 23x20 map with ReLU.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let (cin, cout, s, h, w) = (64, 32, 2, 23, 20);
+    let mut rng = Rng::new(13);
+    let x = rng.vec(cin * h * w, -1.0, 1.0);
+    let wt = rng.vec(cin * cout * s * s, -1.0, 1.0);
+    let b = rng.vec(cout, -1.0, 1.0);
+    let deconv = ConvTranspose2d::new(gpu, cin, cout, s, &wt, Some(&b))?;
+    let xt = gpu.upload(&x, &[cin, h, w])?;
+    let out = gpu.zeros(&[cout, h * s, w * s], DType::F32)?;
+    let k = deconv.kernel(gpu, &xt, &out, &Epilogue::act(super::elementwise::Act::Relu))?;
+    let want: Vec<f32> =
+        reference::conv_transpose2d(&x, cin, h, w, &wt, cout, s, Some(&b)).into_iter().map(|v| v.max(0.0)).collect();
+    run_check(gpu, "conv_transpose2d 64->32 s2 23x20 bias+relu", &[&k], &out, &want, super::gemm::tolerance(cin))
+}

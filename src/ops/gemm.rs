@@ -140,11 +140,11 @@ impl Linear {
     }
 }
 
-/// Tolerance of a K-term f32 dot product against an f64 reference: the error of f32 accumulation
-/// grows like sqrt(K) ulps of the partial sums' magnitude; inputs in [-1, 1] keep sums O(sqrt(K)).
+/// Tolerance of a K-term f32 dot product of inputs in [-1, 1] against an f64 reference: partial sums
+/// grow like sqrt(K) and f32 rounding errors random-walk over K additions, so the error is about
+/// sqrt(K) * eps * sqrt(K) = K * 6e-8; we allow five times that (plus 1e-6 for tiny K).
 pub fn tolerance(k: usize) -> Tol {
-    let s = (k as f32).sqrt();
-    Tol { abs: 2e-6 * s * s.max(1.0), rel: 1e-5 }
+    Tol { abs: 1e-6 + 3e-7 * k as f32, rel: 1e-5 }
 }
 
 /// A 256 x 192 x 320 product with bias and ReLU on the chosen core.

@@ -39,6 +39,8 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.
 pub fn run_check(gpu: &Gpu, op: &str, kernels: &[&Kernel], out: &Tensor, want: &[f32], tol: Tol) -> Result<Check> {
+    // The first run compiles the shaders (drivers JIT at first dispatch); time the second.
+    gpu.run(kernels)?;
     let times = gpu.run_profiled(kernels)?;
     let got: Vec<f32> = gpu.download(out)?;
     let worst = compare(&got, want, tol).map_err(crate::Error::Invalid)?;

@@ -1,10 +1,11 @@
 //! Dense operator throughput on the default adapter (lavapipe here): GEMM on every matmul core beside
-//! a threaded CPU baseline (`matrixmultiply`), and conv2d at the model's shapes.
+//! a threaded CPU baseline (`matrixmultiply`), and conv2d at the model's shapes on every core.
 //! Criterion's "elem/s" are FLOP/s (2 per multiply-add): read "Gelem/s" as GFLOP/s.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use std::time::Duration;
 
+use bevdilation::ops::conv2d::{Conv2d, Conv2dDesc};
 use bevdilation::ops::gemm::{gemm, GemmDesc};
 use bevdilation::ops::matmul::{Epilogue, MatmulCore};
 use bevdilation::reference::Rng;
@@ -57,5 +58,35 @@ fn gemm_bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, gemm_bench);
+/// The model's convolution shapes: (cin, cout, k, h, w).
+const CONV_SHAPES: [(usize, usize, usize, usize, usize); 3] =
+    [(256, 256, 3, 180, 180), (64, 64, 3, 112, 200), (256, 1024, 1, 112, 200)];
+
+fn conv_bench(c: &mut Criterion) {
+    let gpu = Gpu::new().expect("a GPU adapter");
+    let mut group = c.benchmark_group("conv2d");
+    group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4));
+    for (cin, cout, k, h, w) in CONV_SHAPES {
+        let mut rng = Rng::new(cin as u64);
+        let d = Conv2dDesc::square(cin, cout, k, 1, k / 2);
+        let x = gpu.upload(&rng.vec(cin * h * w, -1.0, 1.0), &[cin, h, w]).unwrap();
+        let out = gpu.zeros(&[cout, h, w], DType::F32).unwrap();
+        let wt = rng.vec(cout * cin * k * k, -1.0, 1.0);
+        group.throughput(Throughput::Elements(2 * (cin * cout * k * k * h * w) as u64));
+        for core in MatmulCore::available(&gpu) {
+            let conv = Conv2d::new(&gpu, d, &wt, None).unwrap().with_core(core);
+            let kern = conv.kernel(&gpu, &x, &out, &Epilogue::default()).unwrap();
+            let id = BenchmarkId::new(format!("gpu-{core:?}"), format!("{cin}-{cout}-k{k}-{h}x{w}"));
+            group.bench_function(id, |bch| {
+                bch.iter(|| {
+                    gpu.run(&[&kern]).unwrap();
+                    gpu.sync().unwrap();
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, gemm_bench, conv_bench);
 criterion_main!(benches);

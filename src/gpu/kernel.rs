@@ -202,3 +202,28 @@ impl Gpu {
         Ok(out)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::split_grid;
+
+    #[test]
+    fn grids_cover_every_workgroup_within_the_limit() {
+        for &(n, max) in &[
+            (0u64, 65535u32),
+            (1, 65535),
+            (65535, 65535),
+            (65536, 65535),
+            (1 << 19, 100),
+            (999_999, 100),
+            (1_000_000, 100),
+        ] {
+            let [x, y, z] = split_grid(n, max).unwrap();
+            assert!(x <= max && y <= max && z <= max, "{n}: {x} {y} {z}");
+            let total = x as u64 * y as u64 * z as u64;
+            // Every workgroup is covered; the waste stays below one row per z-layer.
+            assert!(total >= n && total - n <= (x as u64 + y as u64) * z as u64, "{n}: {x} {y} {z}");
+        }
+        assert!(split_grid(100 * 100 * 100 + 1, 100).is_err());
+    }
+}

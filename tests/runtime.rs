@@ -1,0 +1,50 @@
+//! The GPU runtime: adapter selection errors, timing, recording many kernels in one submission.
+mod common;
+
+use bevdilation::ops::elementwise::{map, Act};
+use bevdilation::{DType, Error, Gpu, GpuOptions};
+use common::gpu;
+
+#[test]
+fn unknown_adapter_name_is_a_clear_error() {
+    let opts = GpuOptions { adapter: Some("no-such-adapter-xyz".into()), ..Default::default() };
+    match Gpu::with_options(&opts) {
+        Err(Error::NoAdapter(msg)) => assert!(msg.contains("no-such-adapter-xyz"), "{msg}"),
+        other => panic!("expected NoAdapter, got {other:?}"),
+    }
+    let text = Error::NoAdapter(String::new()).to_string();
+    assert!(text.contains("mesa-vulkan-drivers"), "the error says how to install lavapipe: {text}");
+}
+
+#[test]
+fn kernels_chain_in_one_submission_and_are_timed() {
+    let gpu = gpu();
+    let x = gpu.upload(&[-1.0f32, 2.0, -3.0, 4.0], &[4]).unwrap();
+    let y = gpu.zeros(&[4], DType::F32).unwrap();
+    let z = gpu.zeros(&[4], DType::F32).unwrap();
+    // relu then exp: the second kernel must see the first one's writes.
+    let k1 = map(gpu, Act::Relu, &x, &y).unwrap();
+    let k2 = map(gpu, Act::Exp, &y, &z).unwrap();
+    gpu.run(&[&k1, &k2]).unwrap();
+    let want = [1.0, 2.0f32.exp(), 1.0, 4.0f32.exp()];
+    common::assert_close(gpu, &z, &want, bevdilation::reference::Tol { abs: 0.0, rel: 1e-6 }, "relu then exp");
+    let times = gpu.run_profiled(&[&k1, &k2]).unwrap();
+    assert_eq!(times.len(), 2);
+    assert!(times.iter().all(|t| t.ms >= 0.0 && t.ms < 10_000.0), "{times:?}");
+    assert_eq!(times[0].timestamp, gpu.has_timestamps());
+}
+
+#[test]
+fn tensor_windows_and_transfers_are_checked() {
+    let gpu = gpu();
+    let t = gpu.upload(&[1u32, 2, 3, 4, 5], &[5]).unwrap();
+    assert_eq!(gpu.download::<u32>(&t.view(1, &[3]).unwrap()).unwrap(), vec![2, 3, 4]);
+    assert!(t.view(3, &[3]).is_err(), "window past the end");
+    assert!(gpu.download::<f32>(&t).is_err(), "wrong element type");
+    assert!(gpu.upload(&[1.0f32; 3], &[2, 2]).is_err(), "length mismatch");
+    let too_big = gpu.limits().max_storage_buffer_binding_size as usize / 4 + 1;
+    match gpu.zeros(&[too_big], DType::F32) {
+        Err(Error::Limit { name, .. }) => assert!(name.contains("max_storage_buffer_binding_size")),
+        other => panic!("expected a limit error, got {other:?}"),
+    }
+}

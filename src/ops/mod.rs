@@ -1,6 +1,7 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
+pub mod dcnv3;
 pub mod elementwise;
 
 use crate::error::{shape_err, Result};
@@ -9,7 +10,7 @@ use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
-    vec![elementwise::SHADER]
+    vec![dcnv3::SHADER, dcnv3::SHADER_VEC4, elementwise::SHADER]
 }
 
 /// One operator run once on random input against its CPU reference (`bevdilation devices`).
@@ -25,7 +26,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check]
+    vec![dcnv3::self_check, elementwise::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

@@ -3,6 +3,7 @@
 //! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
 //! share no code with the shaders.
 
+pub mod dcnv3;
 pub mod elementwise;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.

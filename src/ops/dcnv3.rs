@@ -1,0 +1,231 @@
+//! DCNv3 grouped deformable sampling core (`shaders/dcnv3.wgsl`): InternImage's `DCNv3Function`
+//! forward, the part of MM-DCN between `input_proj` and `output_proj` (ARCHITECTURE.md §5.4).
+//!
+//! Everything is channels-last and chains without copies: `v = input_proj(x)` is a Linear's
+//! `[H*W, C]` output reshaped to `[H, W, C]`; the offsets `[Ho, Wo, G*K*K*2]` and masks
+//! `[Ho, Wo, G*K*K]` are the `offset`/`mask` Linears' outputs, or one Linear with both weight
+//! matrices stacked (offset rows first) whose `[Ho, Wo, G*K*K*3]` output goes to [`dcnv3_packed`];
+//! `out [Ho, Wo, C]` reshaped to `[Ho*Wo, C]` feeds `output_proj`.
+//!
+//! Sampling position of kernel point `p = i*K + j` (x index `i` outer) of group `g` at output pixel
+//! `(ho, wo)`, in un-padded input pixels (pixel centres at integers):
+//! `x = wo*stride - pad + half*(1 - s) + (i*dilation + off_x)*s`, `half = dilation*(K-1)/2` (integer
+//! division), `s = offset_scale` (likewise `y` with `ho`, `j`, `off_y`). For the model (K 3, stride 1,
+//! pad 1, dilation 1, s 1): `x = wo + (i-1) + off_x`. This is the CUDA kernel's formula; the PyTorch
+//! version pads the input by `pad` zeros and uses `align_corners=False` grid sampling at reference
+//! point `half + 0.5 + wo*stride` (normalised by the padded width), which is the same position
+//! shifted by `pad`, and zero padding makes both read the same values.
+
+use super::{check_f32, check_nonempty, run_check, Check};
+use crate::error::{shape_err, Error, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::reference::{dcnv3 as reference, Rng, Tol};
+
+const SRC: &str = include_str!("../../shaders/dcnv3.wgsl");
+/// One channel per element: any channels per group.
+pub const SHADER: Shader = Shader { name: "dcnv3", parts: &["alias T = f32;\n", SRC] };
+/// Four channels per element: channels per group a multiple of 4, v and out windows 16-byte aligned.
+pub const SHADER_VEC4: Shader = Shader { name: "dcnv3_vec4", parts: &["alias T = vec4<f32>;\n", SRC] };
+
+/// The shader's bound on elements per thread (`MAX_EPT`).
+const MAX_ELEMS_PER_THREAD: usize = 16;
+
+/// Shape parameters of a DCNv3 layer (square kernel, as InternImage builds it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dcnv3 {
+    pub kernel: usize,
+    pub stride: usize,
+    pub pad: usize,
+    pub dilation: usize,
+    pub groups: usize,
+    pub offset_scale: f32,
+    /// The mask tensor holds logits: softmax over each group's `K*K` values inside the kernel
+    /// (the original applies `F.softmax(mask, -1)` before the core). False: already normalised.
+    pub softmax_mask: bool,
+    /// T elements (channels, or 4-channel vectors when the vec4 path is taken) per thread, at most 16;
+    /// `None` picks 4 vectors (16 channels) or 8 channels. Larger reads each offset fewer times.
+    pub elems_per_thread: Option<usize>,
+}
+
+impl Dcnv3 {
+    /// The model's configuration: 3x3, stride 1, pad 1, dilation 1, offset scale 1, normalised masks.
+    pub fn model(groups: usize) -> Dcnv3 {
+        Dcnv3 {
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+            dilation: 1,
+            groups,
+            offset_scale: 1.0,
+            softmax_mask: false,
+            elems_per_thread: None,
+        }
+    }
+    /// Kernel points per group, `K*K`.
+    pub fn points(&self) -> usize {
+        self.kernel * self.kernel
+    }
+    /// Output size for an `h x w` input: `(h + 2*pad - (dilation*(K-1) + 1)) / stride + 1`, or
+    /// `None` when the dilated kernel does not fit (or a parameter is zero).
+    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        if self.kernel == 0 || self.stride == 0 || self.dilation == 0 {
+            return None;
+        }
+        let span = self.dilation * (self.kernel - 1) + 1;
+        let f = |n: usize| (n + 2 * self.pad).checked_sub(span).map(|d| d / self.stride + 1);
+        Some((f(h)?, f(w)?))
+    }
+}
+
+/// `out = dcnv3(v, offset, mask)` with `v [H, W, C]`, `offset [Ho, Wo, G*K*K*2]` (x, y interleaved),
+/// `mask [Ho, Wo, G*K*K]`, `out [Ho, Wo, C]`. `out` must not share a buffer with the inputs.
+pub fn dcnv3(gpu: &Gpu, cfg: &Dcnv3, v: &Tensor, offset: &Tensor, mask: &Tensor, out: &Tensor) -> Result<Kernel> {
+    let (ho, wo, gp) = geometry(cfg, v)?;
+    expect_shape("offset", offset, &[ho, wo, 2 * gp])?;
+    expect_shape("mask", mask, &[ho, wo, gp])?;
+    let off = (offset.offset(), 2 * gp);
+    let msk = (mask.offset(), gp);
+    launch(gpu, cfg, v, offset, off, mask, msk, out)
+}
+
+/// As [`dcnv3`] with offsets and masks in one tensor `[Ho, Wo, G*K*K*3]`: per pixel the `G*K*K*2`
+/// interleaved offsets, then the `G*K*K` masks (one Linear with the offset and mask weights stacked).
+pub fn dcnv3_packed(gpu: &Gpu, cfg: &Dcnv3, v: &Tensor, offset_mask: &Tensor, out: &Tensor) -> Result<Kernel> {
+    let (ho, wo, gp) = geometry(cfg, v)?;
+    expect_shape("offset_mask", offset_mask, &[ho, wo, 3 * gp])?;
+    let off = (offset_mask.offset(), 3 * gp);
+    let msk = (offset_mask.offset() + 2 * gp, 3 * gp);
+    launch(gpu, cfg, v, offset_mask, off, offset_mask, msk, out)
+}
+
+const OP: &str = "dcnv3";
+
+fn expect_shape(what: &str, t: &Tensor, want: &[usize]) -> Result<()> {
+    if t.shape() != want {
+        return shape_err(OP, format!("{what} has shape {:?}, expected {want:?}", t.shape()));
+    }
+    Ok(())
+}
+
+/// Validates the configuration and `v`; returns `(H_out, W_out, G*K*K)`.
+fn geometry(cfg: &Dcnv3, v: &Tensor) -> Result<(usize, usize, usize)> {
+    let &[h, w, c] = v.shape() else {
+        return shape_err(OP, format!("v must be [H, W, C] (channels-last), got {:?}", v.shape()));
+    };
+    if cfg.kernel == 0 || cfg.stride == 0 || cfg.dilation == 0 || cfg.groups == 0 {
+        return shape_err(OP, format!("kernel, stride, dilation and groups must be positive: {cfg:?}"));
+    }
+    if !cfg.offset_scale.is_finite() {
+        return shape_err(OP, format!("offset_scale must be finite, got {}", cfg.offset_scale));
+    }
+    if c % cfg.groups != 0 {
+        return shape_err(OP, format!("{c} channels do not split into {} groups", cfg.groups));
+    }
+    if let Some(e) = cfg.elems_per_thread {
+        if e == 0 || e > MAX_ELEMS_PER_THREAD {
+            return shape_err(OP, format!("elems_per_thread must be 1..={MAX_ELEMS_PER_THREAD}, got {e}"));
+        }
+    }
+    let (ho, wo) = cfg.out_size(h, w).ok_or_else(|| Error::Shape {
+        op: OP,
+        msg: format!(
+            "a {0}x{0} kernel with dilation {1} and pad {2} does not fit a {h}x{w} map",
+            cfg.kernel, cfg.dilation, cfg.pad
+        ),
+    })?;
+    Ok((ho, wo, cfg.groups * cfg.points()))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn launch(
+    gpu: &Gpu,
+    cfg: &Dcnv3,
+    v: &Tensor,
+    offset: &Tensor,
+    (off_off, off_stride): (usize, usize),
+    mask: &Tensor,
+    (mask_off, mask_stride): (usize, usize),
+    out: &Tensor,
+) -> Result<Kernel> {
+    check_f32(OP, &[v, offset, mask, out])?;
+    check_nonempty(OP, &[v, offset, mask, out])?;
+    let (h, w, c) = (v.shape()[0], v.shape()[1], v.shape()[2]);
+    let (ho, wo) = cfg.out_size(h, w).expect("validated by geometry");
+    expect_shape("out", out, &[ho, wo, c])?;
+    for (name, t) in [("v", v), ("offset", offset), ("mask", mask)] {
+        if t.buffer() == out.buffer() {
+            return Err(Error::Invalid(format!("{OP}: out shares its buffer with {name}")));
+        }
+    }
+    let cg = c / cfg.groups;
+    let lanes = if cg % 4 == 0 && v.offset() % 4 == 0 && out.offset() % 4 == 0 { 4 } else { 1 };
+    let group_elems = cg / lanes;
+    let max_e = cfg.elems_per_thread.unwrap_or(if lanes == 4 { 4 } else { 8 });
+    let chunks = group_elems.div_ceil(max_e);
+    let ept = group_elems.div_ceil(chunks);
+    let n = (ho * wo * cfg.groups * chunks) as u64;
+    let largest = [v, offset, mask, out].iter().map(|t| t.capacity()).max().unwrap_or(0);
+    if n > u32::MAX as u64 || largest > i32::MAX as usize {
+        return shape_err(OP, format!("{n} threads over a buffer of {largest} elements is too large"));
+    }
+    let shader = if lanes == 4 { &SHADER_VEC4 } else { &SHADER };
+    let pipeline =
+        gpu.pipeline(shader, "main", &[("EPT", ept as f64), ("SOFTMAX", if cfg.softmax_mask { 1.0 } else { 0.0 })])?;
+    let u = |x: usize| x as u32;
+    let params = [
+        u(h),
+        u(w),
+        u(ho),
+        u(wo),
+        u(cfg.groups),
+        u(group_elems),
+        u(chunks),
+        u(cfg.kernel),
+        u(cfg.stride),
+        u(cfg.pad),
+        u(cfg.dilation),
+        cfg.offset_scale.to_bits(),
+        u(v.offset() / lanes),
+        u(off_off),
+        u(mask_off),
+        u(out.offset() / lanes),
+        u(off_stride),
+        u(mask_stride),
+        n as u32,
+    ];
+    let label = format!("{OP}.k{}g{}cg{cg}x{lanes}e{ept}", cfg.kernel, cfg.groups);
+    gpu.kernel(label, pipeline, &params, &[v, offset, mask, out], gpu.grid(n.div_ceil(64))?)
+}
+
+/// Bytes an ideal kernel moves: v, offsets and masks read once, out written once.
+pub fn bytes_moved(cfg: &Dcnv3, h: usize, w: usize, c: usize) -> u64 {
+    let (ho, wo) = cfg.out_size(h, w).unwrap_or((0, 0));
+    let gp = cfg.groups * cfg.points();
+    ((h * w * c + ho * wo * (3 * gp + c)) * 4) as u64
+}
+
+/// Random inputs for tests, self-check and benches: `v` in [-1, 1), offsets in `[-spread, spread)`,
+/// masks softmax-normalised per group from logits in [-2, 2) (like the model's).
+pub fn random_inputs(cfg: &Dcnv3, h: usize, w: usize, c: usize, spread: f32, seed: u64) -> [Vec<f32>; 3] {
+    let mut rng = Rng::new(seed);
+    let (ho, wo) = cfg.out_size(h, w).unwrap_or((0, 0));
+    let gp = cfg.groups * cfg.points();
+    let v = rng.vec(h * w * c, -1.0, 1.0);
+    let offset = rng.vec(ho * wo * gp * 2, -spread, spread);
+    let logits = rng.vec(ho * wo * gp, -2.0, 2.0);
+    [v, offset, reference::softmax_groups(&logits, cfg.points())]
+}
+
+/// The model's layer (G 4, 3x3) on a 24x24x64 map with offsets up to 3 px (some samples outside).
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let cfg = Dcnv3::model(4);
+    let (h, w, c) = (24, 24, 64);
+    let [v, offset, mask] = random_inputs(&cfg, h, w, c, 3.0, 11);
+    let vt = gpu.upload(&v, &[h, w, c])?;
+    let ot = gpu.upload(&offset, &[h, w, 2 * 4 * 9])?;
+    let mt = gpu.upload(&mask, &[h, w, 4 * 9])?;
+    let out = gpu.zeros(&[h, w, c], DType::F32)?;
+    let k = dcnv3(gpu, &cfg, &vt, &ot, &mt, &out)?;
+    let want = reference::dcnv3(&cfg, &v, [h, w, c], &offset, &mask);
+    run_check(gpu, "dcnv3 3x3 G4 [24,24,64]", &[&k], &out, &want, Tol { abs: 1e-5, rel: 1e-5 })
+}

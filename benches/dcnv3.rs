@@ -1,7 +1,7 @@
 //! DCNv3 sampling core at the nuScenes model's SBDB sizes (C 256, G 16, 3x3): 90x90 (level /2) and
 //! 45x45 (level /4), plus thread-mapping variants at 90x90. Effective bandwidth counts v, offsets and
 //! masks read once and out written once (`ops::dcnv3::bytes_moved`).
-//! `cargo bench --bench dcnv3` (add `-- 45x45` etc. to filter).
+//! `cargo bench --bench dcnv3`; `DCNV3_VARIANTS=1 cargo bench --bench dcnv3` adds the variants.
 
 use std::time::{Duration, Instant};
 
@@ -46,7 +46,9 @@ fn bench(c: &mut Criterion) {
     }
     // Variants at 90x90: vec4 elements per thread (1 = 4 channels, 4 = a whole 16-channel group),
     // and the scalar path (v misaligned by one element) with 8 or 16 channels per thread.
-    for (name, ept, lead) in [("vec4-e1", 1, 0), ("vec4-e2", 2, 0), ("scalar-e8", 8, 1), ("scalar-e16", 16, 1)] {
+    let variants =
+        [("vec4-e1", 1, 0), ("vec4-e2", 2, 0), ("scalar-e4", 4, 1), ("scalar-e8", 8, 1), ("scalar-e16", 16, 1)];
+    for (name, ept, lead) in variants.into_iter().filter(|_| std::env::var_os("DCNV3_VARIANTS").is_some()) {
         cases.push((format!("90x90x{ch}-{name}"), Dcnv3 { elems_per_thread: Some(ept), ..model }, 90, lead));
     }
     let mut group = c.benchmark_group("dcnv3");

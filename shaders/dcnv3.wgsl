@@ -16,11 +16,12 @@
 // Thread mapping: one thread per (output pixel, group, chunk of EPT consecutive T elements of the group),
 // chunk fastest, so a pixel's groups are neighbours: each thread reads its group's offsets and masks once,
 // computes the 4 corner weights once per point and applies them to all its channels (contiguous loads).
+// Accumulators are EPT named variables rather than an array, and corner loads are unconditional (a corner
+// outside the map reads a valid address and is dropped by select): both measured faster on lavapipe.
 // 64 threads per workgroup; the workgroup grid may be split over x, y, z (linear index = x + nx*(y + ny*z)).
 
-override EPT: u32 = 4u;         // T elements per thread, 1..MAX_EPT
+override EPT: u32 = 4u;         // T elements per thread, 1..4
 override SOFTMAX: bool = false;  // mask holds logits
-const MAX_EPT: u32 = 16u;
 const WG: u32 = 64u;
 
 struct Params {
@@ -78,7 +79,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let hi = i32(p.h_in);
     let wi = i32(p.w_in);
     let cb = i32(p.v_off + g * p.group_elems + e0);
-    var acc: array<T, MAX_EPT>;
+    var acc0 = T(0.0);
+    var acc1 = T(0.0);
+    var acc2 = T(0.0);
+    var acc3 = T(0.0);
     var q = 0u;
     for (var i = 0u; i < p.k; i++) {
         for (var j = 0u; j < p.k; j++) {
@@ -91,9 +95,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             q++;
             let lx = x0 + (f32(i * p.dilation) + dx) * s;
             let ly = y0 + (f32(j * p.dilation) + dy) * s;
-            if (!(ly > -1.0 && lx > -1.0 && ly < f32(hi) && lx < f32(wi))) {
-                continue;
-            }
+            let inside = ly > -1.0 && lx > -1.0 && ly < f32(hi) && lx < f32(wi);
             let yl = i32(floor(ly));
             let xl = i32(floor(lx));
             let fy = ly - f32(yl);
@@ -104,36 +106,41 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             let w2 = gy * fx;
             let w3 = fy * gx;
             let w4 = fy * fx;
-            let ok1 = yl >= 0 && xl >= 0;
-            let ok2 = yl >= 0 && xl + 1 <= wi - 1;
-            let ok3 = yl + 1 <= hi - 1 && xl >= 0;
-            let ok4 = yl + 1 <= hi - 1 && xl + 1 <= wi - 1;
-            // Corner indices (only those that are inside the map are used, so never negative).
+            let ok1 = inside && yl >= 0 && xl >= 0;
+            let ok2 = inside && yl >= 0 && xl + 1 <= wi - 1;
+            let ok3 = inside && yl + 1 <= hi - 1 && xl >= 0;
+            let ok4 = inside && yl + 1 <= hi - 1 && xl + 1 <= wi - 1;
+            // Corner indices; a corner outside the map reads this thread's first element instead (always
+            // valid) and the select drops the value, so the loads need no branch.
             let i1 = (yl * wi + xl) * i32(row) + cb;
             let i2 = i1 + i32(row);
             let i3 = i1 + wi * i32(row);
             let i4 = i3 + i32(row);
-            for (var e = 0u; e < EPT; e++) {
-                if (e < ne) {
-                    let ei = i32(e);
-                    var a1 = T(0.0);
-                    var a2 = T(0.0);
-                    var a3 = T(0.0);
-                    var a4 = T(0.0);
-                    if (ok1) { a1 = v[u32(i1 + ei)]; }
-                    if (ok2) { a2 = v[u32(i2 + ei)]; }
-                    if (ok3) { a3 = v[u32(i3 + ei)]; }
-                    if (ok4) { a4 = v[u32(i4 + ei)]; }
-                    acc[e] += (w1 * a1 + w2 * a2 + w3 * a3 + w4 * a4) * m;
-                }
+            let j1 = u32(select(cb, i1, ok1));
+            let j2 = u32(select(cb, i2, ok2));
+            let j3 = u32(select(cb, i3, ok3));
+            let j4 = u32(select(cb, i4, ok4));
+            let zero = T(0.0);
+            acc0 += (w1 * select(zero, v[j1], ok1) + w2 * select(zero, v[j2], ok2)
+                   + w3 * select(zero, v[j3], ok3) + w4 * select(zero, v[j4], ok4)) * m;
+            if (EPT > 1u && ne > 1u) {
+                acc1 += (w1 * select(zero, v[j1 + 1u], ok1) + w2 * select(zero, v[j2 + 1u], ok2)
+                       + w3 * select(zero, v[j3 + 1u], ok3) + w4 * select(zero, v[j4 + 1u], ok4)) * m;
+            }
+            if (EPT > 2u && ne > 2u) {
+                acc2 += (w1 * select(zero, v[j1 + 2u], ok1) + w2 * select(zero, v[j2 + 2u], ok2)
+                       + w3 * select(zero, v[j3 + 2u], ok3) + w4 * select(zero, v[j4 + 2u], ok4)) * m;
+            }
+            if (EPT > 3u && ne > 3u) {
+                acc3 += (w1 * select(zero, v[j1 + 3u], ok1) + w2 * select(zero, v[j2 + 3u], ok2)
+                       + w3 * select(zero, v[j3 + 3u], ok3) + w4 * select(zero, v[j4 + 3u], ok4)) * m;
             }
         }
     }
 
     let o = p.out_off + pix * row + g * p.group_elems + e0;
-    for (var e = 0u; e < EPT; e++) {
-        if (e < ne) {
-            out[o + e] = acc[e];
-        }
-    }
+    out[o] = acc0;
+    if (EPT > 1u && ne > 1u) { out[o + 1u] = acc1; }
+    if (EPT > 2u && ne > 2u) { out[o + 2u] = acc2; }
+    if (EPT > 3u && ne > 3u) { out[o + 3u] = acc3; }
 }

@@ -31,11 +31,16 @@ struct Case {
     out: Tensor,
 }
 
+/// Uploads the inputs; `v` sits inside a larger buffer between guard values (more than a row plus a
+/// pixel on each side, so a read one row or pixel outside the map finds a guard and not the
+/// robust-access zero that an out-of-buffer read gives).
 fn upload(gpu: &Gpu, cfg: &Dcnv3, [h, w, c]: [usize; 3], v: &[f32], offset: &[f32], mask: &[f32]) -> Case {
     let (ho, wo) = cfg.out_size(h, w).unwrap();
     let gp = cfg.groups * cfg.points();
+    let guard = ((w + 1) * c).div_ceil(4) * 4;
+    let padded = [vec![1e3; guard], v.to_vec(), vec![1e3; guard]].concat();
     Case {
-        v: gpu.upload(v, &[h, w, c]).unwrap(),
+        v: gpu.upload(&padded, &[padded.len()]).unwrap().view(guard, &[h, w, c]).unwrap(),
         offset: gpu.upload(offset, &[ho, wo, 2 * gp]).unwrap(),
         mask: gpu.upload(mask, &[ho, wo, gp]).unwrap(),
         out: gpu.zeros(&[ho, wo, c], DType::F32).unwrap(),
@@ -226,7 +231,7 @@ fn threads_per_group_and_both_element_paths() {
         let base = Dcnv3::model(g);
         let [v, offset, mask] = random_inputs(&base, h, w, c, 2.0, 70 + cg as u64);
         let want = reference::dcnv3(&base, &v, [h, w, c], &offset, &mask);
-        for ept in [None, Some(1), Some(2), Some(3), Some(16)] {
+        for ept in [None, Some(1), Some(2), Some(3), Some(4)] {
             let cfg = Dcnv3 { elems_per_thread: ept, ..base };
             let t = upload(gpu, &cfg, [h, w, c], &v, &offset, &mask);
             let k = dcnv3(gpu, &cfg, &t.v, &t.offset, &t.mask, &t.out).unwrap();
@@ -307,7 +312,7 @@ fn bad_shapes_are_errors() {
     // A 5x5 kernel without padding does not fit a 3x3 map.
     let k5 = Dcnv3 { kernel: 5, pad: 0, ..cfg };
     assert!(err(dcnv3(gpu, &k5, &z(&[3, 3, 32]), &off, &mask, &out)).contains("does not fit"));
-    for bad in [Dcnv3 { stride: 0, ..cfg }, Dcnv3 { groups: 0, ..cfg }, Dcnv3 { elems_per_thread: Some(17), ..cfg }] {
+    for bad in [Dcnv3 { stride: 0, ..cfg }, Dcnv3 { groups: 0, ..cfg }, Dcnv3 { elems_per_thread: Some(5), ..cfg }] {
         assert!(dcnv3(gpu, &bad, &v, &off, &mask, &out).is_err(), "{bad:?}");
     }
     assert!(dcnv3(gpu, &Dcnv3 { offset_scale: f32::NAN, ..cfg }, &v, &off, &mask, &out).is_err());
@@ -318,4 +323,10 @@ fn bad_shapes_are_errors() {
     assert!(err(dcnv3(gpu, &cfg, &v, &off, &ints, &out)).contains("f32"));
     // In-place (out aliasing v) is rejected.
     assert!(err(dcnv3(gpu, &cfg, &v, &off, &mask, &v)).contains("shares"));
+}
+
+#[test]
+fn self_check_passes() {
+    let check = bevdilation::ops::dcnv3::self_check(gpu()).unwrap();
+    assert!(check.passed, "{check:?}");
 }

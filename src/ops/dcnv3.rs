@@ -27,8 +27,8 @@ pub const SHADER: Shader = Shader { name: "dcnv3", parts: &["alias T = f32;\n", 
 /// Four channels per element: channels per group a multiple of 4, v and out windows 16-byte aligned.
 pub const SHADER_VEC4: Shader = Shader { name: "dcnv3_vec4", parts: &["alias T = vec4<f32>;\n", SRC] };
 
-/// The shader's bound on elements per thread (`MAX_EPT`).
-const MAX_ELEMS_PER_THREAD: usize = 16;
+/// The shader's bound on elements per thread (its accumulators `acc0..acc3`).
+const MAX_ELEMS_PER_THREAD: usize = 4;
 
 /// Shape parameters of a DCNv3 layer (square kernel, as InternImage builds it).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -42,8 +42,9 @@ pub struct Dcnv3 {
     /// The mask tensor holds logits: softmax over each group's `K*K` values inside the kernel
     /// (the original applies `F.softmax(mask, -1)` before the core). False: already normalised.
     pub softmax_mask: bool,
-    /// T elements (channels, or 4-channel vectors when the vec4 path is taken) per thread, at most 16;
-    /// `None` picks 4 vectors (16 channels) or 8 channels. Larger reads each offset fewer times.
+    /// Elements per thread (4-channel vectors on the vec4 path, else channels), 1..=4; `None` = 4, the
+    /// fastest measured on lavapipe. A group's elements are spread evenly over `ceil(elems / this)`
+    /// threads; each reads the group's offsets and masks once.
     pub elems_per_thread: Option<usize>,
 }
 
@@ -160,7 +161,7 @@ fn launch(
     let cg = c / cfg.groups;
     let lanes = if cg % 4 == 0 && v.offset() % 4 == 0 && out.offset() % 4 == 0 { 4 } else { 1 };
     let group_elems = cg / lanes;
-    let max_e = cfg.elems_per_thread.unwrap_or(if lanes == 4 { 4 } else { 8 });
+    let max_e = cfg.elems_per_thread.unwrap_or(4);
     let chunks = group_elems.div_ceil(max_e);
     let ept = group_elems.div_ceil(chunks);
     let n = (ho * wo * cfg.groups * chunks) as u64;

@@ -44,10 +44,9 @@ fn bench(c: &mut Criterion) {
     for n in [90, 45] {
         cases.push((format!("{n}x{n}x{ch}"), model, n, 0));
     }
-    // Variants at 90x90: vec4 elements per thread (1 = 4 channels, 4 = a whole 16-channel group),
-    // and the scalar path (v misaligned by one element) with 8 or 16 channels per thread.
-    let variants =
-        [("vec4-e1", 1, 0), ("vec4-e2", 2, 0), ("scalar-e4", 4, 1), ("scalar-e8", 8, 1), ("scalar-e16", 16, 1)];
+    // Variants at 90x90: vec4 elements per thread (1 = 4 channels, 4 = the whole 16-channel group, the
+    // default), and the scalar path (v misaligned by one element) with 2 or 4 channels per thread.
+    let variants = [("vec4-e1", 1, 0), ("vec4-e2", 2, 0), ("scalar-e2", 2, 1), ("scalar-e4", 4, 1)];
     for (name, ept, lead) in variants.into_iter().filter(|_| std::env::var_os("DCNV3_VARIANTS").is_some()) {
         cases.push((format!("90x90x{ch}-{name}"), Dcnv3 { elems_per_thread: Some(ept), ..model }, 90, lead));
     }

@@ -3,6 +3,7 @@
 
 pub mod conv2d;
 pub mod conv_transpose2d;
+pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
 pub mod matmul;
@@ -13,11 +14,14 @@ use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
-    let mut v = vec![elementwise::SHADER];
-    v.extend(gemm::SHADERS.both());
+    let mut v = vec![];
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
     v.extend(conv_transpose2d::SHADERS.both());
+    v.push(dcnv3::SHADER);
+    v.push(dcnv3::SHADER_VEC4);
+    v.push(elementwise::SHADER);
+    v.extend(gemm::SHADERS.both());
     v
 }
 
@@ -34,7 +38,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check, gemm::self_check, conv2d::self_check, conv_transpose2d::self_check]
+    vec![elementwise::self_check, gemm::self_check, conv2d::self_check, conv_transpose2d::self_check, dcnv3::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

@@ -5,6 +5,7 @@
 
 pub mod conv2d;
 pub mod conv_transpose2d;
+pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
 

@@ -1,7 +1,10 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
+pub mod causal_conv1d;
 pub mod elementwise;
+pub mod selective_scan;
+pub mod seq;
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -9,7 +12,7 @@ use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
-    vec![elementwise::SHADER]
+    vec![causal_conv1d::SHADER, elementwise::SHADER, selective_scan::SHADER, selective_scan::SHADER_SUBGROUP]
 }
 
 /// One operator run once on random input against its CPU reference (`bevdilation devices`).
@@ -25,7 +28,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check]
+    vec![causal_conv1d::self_check, elementwise::self_check, selective_scan::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

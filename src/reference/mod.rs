@@ -3,7 +3,9 @@
 //! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
 //! share no code with the shaders.
 
+pub mod causal_conv1d;
 pub mod elementwise;
+pub mod selective_scan;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

@@ -3,7 +3,8 @@
 //!
 //! `cargo bench --bench selective_scan`. Reports state updates per second (L*D*N / time, criterion's
 //! "elements") and prints, per chunk length, the effective bandwidth (the scan's compulsory traffic:
-//! x, delta, z, y as [L, D] and B, C as [L, N], f32, over the time) and each pass's GPU time.
+//! x, delta, z, y as [L, D] and B, C as [L, N], f32, over the time), each pass's GPU time and the
+//! process CPU time of one run.
 use std::time::{Duration, Instant};
 
 use bevdilation::ops::selective_scan::{ScanConfig, ScanInputs, SelectiveScan, DEFAULT_CHUNK};
@@ -17,15 +18,13 @@ const L: usize = 30000;
 const D: usize = 384;
 const N: usize = 16;
 
-fn chunks() -> Vec<usize> {
-    // BEVDILATION_SCAN_CHUNKS=32,64 overrides the list.
+/// (chunk length, subgroup variant) pairs: the default chunk and two others with the variant chosen on
+/// this device, and the default chunk with the portable workgroup-staging variant.
+/// `BEVDILATION_SCAN_CHUNKS=32,64` replaces the chunk list.
+fn configs() -> Vec<(usize, bool)> {
     match std::env::var("BEVDILATION_SCAN_CHUNKS") {
-        Ok(s) => s.split(',').filter_map(|v| v.trim().parse().ok()).collect(),
-        Err(_) => {
-            let mut v = vec![64, DEFAULT_CHUNK, 256];
-            v.dedup();
-            v
-        }
+        Ok(s) => s.split(',').filter_map(|v| v.trim().parse().ok()).map(|c| (c, true)).collect(),
+        Err(_) => vec![(64, true), (DEFAULT_CHUNK, true), (512, true), (DEFAULT_CHUNK, false)],
     }
 }
 
@@ -54,8 +53,8 @@ fn bench(c: &mut Criterion) {
     eprintln!("adapter: {:?}", gpu.info().name);
     let mut group = c.benchmark_group("selective_scan");
     group.throughput(Throughput::Elements(updates));
-    for chunk in chunks() {
-        let cfg = ScanConfig { chunk, ..ScanConfig::default() };
+    for (chunk, subgroups) in configs() {
+        let cfg = ScanConfig { chunk, subgroups, ..ScanConfig::default() };
         let scan = SelectiveScan::new(&gpu, &inputs, MatView::of(&y).unwrap(), SeqLen::Fixed(L), cfg).unwrap();
         // Warm up (JIT), then a per-pass breakdown and a best-of-5 wall time.
         gpu.run(&scan.kernels()).unwrap();
@@ -69,14 +68,21 @@ fn bench(c: &mut Criterion) {
             best = best.min(t.elapsed().as_secs_f64());
         }
         let split: Vec<String> = passes.iter().map(|p| format!("{} {:.1} ms", p.label, p.ms)).collect();
+        let variant = if scan.uses_subgroups() { "subgroup" } else { "workgroup" };
         eprintln!(
-            "L={L} D={D} N={N} T={chunk}: best {:.1} ms, {:.3} G updates/s, {:.2} GB/s effective; passes: {}",
+            "L={L} D={D} N={N} T={chunk} {variant}: best {:.1} ms, {:.3} G updates/s, {:.2} GB/s effective; passes: {}",
             best * 1e3,
             updates as f64 / best * 1e-9,
             bytes / best * 1e-9,
             split.join(", ")
         );
-        group.bench_function(format!("L{L}xD{D}xN{N}/T{chunk}"), |bch| {
+        let cpu0 = cpu_seconds();
+        gpu.run(&scan.kernels()).unwrap();
+        gpu.sync().unwrap();
+        if let (Some(a), Some(b)) = (cpu0, cpu_seconds()) {
+            eprintln!("  process CPU time of one run: {:.2} s (less sensitive to other load on the machine)", b - a);
+        }
+        group.bench_function(format!("L{L}xD{D}xN{N}/T{chunk}/{variant}"), |bch| {
             bch.iter(|| {
                 gpu.run(&scan.kernels()).unwrap();
                 gpu.sync().unwrap();
@@ -84,6 +90,14 @@ fn bench(c: &mut Criterion) {
         });
     }
     group.finish();
+}
+
+/// User + system CPU seconds of this process (Linux), to see past other processes' load.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    let ticks = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
 
 criterion_group! {

@@ -13,7 +13,6 @@ override TB: u32 = 16u;
 override ACT: u32 = 3u;
 
 const WG: u32 = 64u;
-const KMAX: u32 = 8u;
 
 struct Params { l_max: u32, d: u32, len_off: u32, x_off: u32, x_ld: u32, w_off: u32, bias_off: u32, out_off: u32, out_ld: u32 }
 
@@ -36,28 +35,44 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         return;
     }
     let t1 = min(t0 + TB, l);
-    var wt: array<f32, KMAX>;
-    // win[j] holds x[t - K + 1 + j] for the step t being computed.
-    var win: array<f32, KMAX>;
-    for (var j = 0u; j < K; j++) {
-        wt[j] = w[p.w_off + d * K + j];
-    }
-    for (var j = 0u; j + 1u < K; j++) {
-        win[j] = 0.0;
-        if (t0 + j + 1u >= K) {
-            win[j] = x[p.x_off + (t0 + j + 1u - K) * p.x_ld + d];
-        }
-    }
+    // Everything lives in named registers: llvmpipe keeps a dynamically indexed private array in
+    // memory and reaches it lane by lane. e_i holds x[t - i] for the step t being computed and v_i
+    // is its tap weight w[d, K-1-i] (zero for i >= K, and those terms fold away as K is constant).
+    var v0 = 0.0; var v1 = 0.0; var v2 = 0.0; var v3 = 0.0;
+    var v4 = 0.0; var v5 = 0.0; var v6 = 0.0; var v7 = 0.0;
+    let wb = p.w_off + d * K + K - 1u;
+    v0 = w[wb];
+    if (K > 1u) { v1 = w[wb - 1u]; }
+    if (K > 2u) { v2 = w[wb - 2u]; }
+    if (K > 3u) { v3 = w[wb - 3u]; }
+    if (K > 4u) { v4 = w[wb - 4u]; }
+    if (K > 5u) { v5 = w[wb - 5u]; }
+    if (K > 6u) { v6 = w[wb - 6u]; }
+    if (K > 7u) { v7 = w[wb - 7u]; }
+    // The inputs before t0 (zero before the sequence start); e0 is loaded in the loop.
+    var e0 = 0.0; var e1 = 0.0; var e2 = 0.0; var e3 = 0.0;
+    var e4 = 0.0; var e5 = 0.0; var e6 = 0.0; var e7 = 0.0;
+    if (K > 1u && t0 >= 1u) { e1 = x[p.x_off + (t0 - 1u) * p.x_ld + d]; }
+    if (K > 2u && t0 >= 2u) { e2 = x[p.x_off + (t0 - 2u) * p.x_ld + d]; }
+    if (K > 3u && t0 >= 3u) { e3 = x[p.x_off + (t0 - 3u) * p.x_ld + d]; }
+    if (K > 4u && t0 >= 4u) { e4 = x[p.x_off + (t0 - 4u) * p.x_ld + d]; }
+    if (K > 5u && t0 >= 5u) { e5 = x[p.x_off + (t0 - 5u) * p.x_ld + d]; }
+    if (K > 6u && t0 >= 6u) { e6 = x[p.x_off + (t0 - 6u) * p.x_ld + d]; }
+    if (K > 7u && t0 >= 7u) { e7 = x[p.x_off + (t0 - 7u) * p.x_ld + d]; }
     let b = bias[p.bias_off + d];
     for (var t = t0; t < t1; t++) {
-        win[K - 1u] = x[p.x_off + t * p.x_ld + d];
+        e0 = x[p.x_off + t * p.x_ld + d];
+        // Oldest tap first, as the direct sum over j runs.
         var acc = b;
-        for (var j = 0u; j < K; j++) {
-            acc += wt[j] * win[j];
-        }
+        if (K > 7u) { acc += v7 * e7; }
+        if (K > 6u) { acc += v6 * e6; }
+        if (K > 5u) { acc += v5 * e5; }
+        if (K > 4u) { acc += v4 * e4; }
+        if (K > 3u) { acc += v3 * e3; }
+        if (K > 2u) { acc += v2 * e2; }
+        if (K > 1u) { acc += v1 * e1; }
+        acc += v0 * e0;
         out[p.out_off + t * p.out_ld + d] = activate(acc, ACT);
-        for (var j = 0u; j + 1u < K; j++) {
-            win[j] = win[j + 1u];
-        }
+        e7 = e6; e6 = e5; e5 = e4; e4 = e3; e3 = e2; e2 = e1; e1 = e0;
     }
 }

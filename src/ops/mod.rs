@@ -1,12 +1,15 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
+pub mod causal_conv1d;
 pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
 pub mod matmul;
+pub mod selective_scan;
+pub mod seq;
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -18,10 +21,13 @@ pub fn shaders() -> Vec<Shader> {
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
     v.extend(conv_transpose2d::SHADERS.both());
+    v.push(causal_conv1d::SHADER);
     v.push(dcnv3::SHADER);
     v.push(dcnv3::SHADER_VEC4);
     v.push(elementwise::SHADER);
     v.extend(gemm::SHADERS.both());
+    v.push(selective_scan::SHADER);
+    v.push(selective_scan::SHADER_SUBGROUP);
     v
 }
 
@@ -38,7 +44,15 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check, gemm::self_check, conv2d::self_check, conv_transpose2d::self_check, dcnv3::self_check]
+    vec![
+        elementwise::self_check,
+        gemm::self_check,
+        conv2d::self_check,
+        conv_transpose2d::self_check,
+        causal_conv1d::self_check,
+        selective_scan::self_check,
+        dcnv3::self_check,
+    ]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

@@ -3,11 +3,13 @@
 //! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
 //! share no code with the shaders.
 
+pub mod causal_conv1d;
 pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
+pub mod selective_scan;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

@@ -1,7 +1,15 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
+pub mod batch_norm;
+pub mod copy;
 pub mod elementwise;
+pub mod layer_norm;
+pub mod max_pool2d;
+pub mod rms_norm;
+mod rows;
+pub mod softmax;
+pub mod upsample_nearest;
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -9,7 +17,18 @@ use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
-    vec![elementwise::SHADER]
+    vec![
+        copy::SHADER,
+        elementwise::SHADER,
+        layer_norm::SHADER,
+        layer_norm::SHADER_PORTABLE,
+        max_pool2d::SHADER,
+        rms_norm::SHADER,
+        rms_norm::SHADER_PORTABLE,
+        softmax::SHADER,
+        softmax::SHADER_PORTABLE,
+        upsample_nearest::SHADER,
+    ]
 }
 
 /// One operator run once on random input against its CPU reference (`bevdilation devices`).
@@ -25,7 +44,15 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check]
+    vec![
+        elementwise::self_check,
+        softmax::self_check,
+        layer_norm::self_check,
+        rms_norm::self_check,
+        max_pool2d::self_check,
+        upsample_nearest::self_check,
+        copy::self_check,
+    ]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

@@ -3,7 +3,14 @@
 //! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
 //! share no code with the shaders.
 
+pub mod batch_norm;
+pub mod copy;
 pub mod elementwise;
+pub mod layer_norm;
+pub mod max_pool2d;
+pub mod rms_norm;
+pub mod softmax;
+pub mod upsample_nearest;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

@@ -1,0 +1,86 @@
+//! LayerNorm over the last dimension with a fused activation (`shaders/layer_norm.wgsl`).
+
+use super::elementwise::Act;
+use super::rows::{RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
+use super::{check_f32, check_nonempty, run_check, Check};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::reference::{layer_norm as reference, Rng, Tol};
+
+const SRC: &str = include_str!("../../shaders/layer_norm.wgsl");
+/// Team reductions with subgroup operations.
+pub const SHADER: Shader = Shader { name: "layer_norm", parts: &[ACTIVATION, REDUCE_SUBGROUP, SRC] };
+/// Team reductions through workgroup memory (devices without fixed-size subgroups).
+pub const SHADER_PORTABLE: Shader = Shader { name: "layer_norm.portable", parts: &[ACTIVATION, REDUCE_WORKGROUP, SRC] };
+
+const OP: &str = "layer_norm";
+
+/// `out = act(LayerNorm(x) * weight + bias)` over the last dimension `C` of `x` (channels-last
+/// `[rows, C]`, any leading shape); `weight` and `bias` hold `C` values, `out` as many as `x`.
+/// The variance is the biased one, as `torch.nn.LayerNorm`. Tensors must not alias.
+pub fn layer_norm(
+    gpu: &Gpu,
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f32,
+    act: Act,
+    out: &Tensor,
+) -> Result<Kernel> {
+    check_f32(OP, &[x, weight, bias, out])?;
+    check_nonempty(OP, &[x, out])?;
+    let c = x.shape().last().copied().unwrap_or(1);
+    if weight.numel() != c || bias.numel() != c {
+        return shape_err(
+            OP,
+            format!(
+                "weight {:?} and bias {:?} must hold the {c} channels of the input {:?}",
+                weight.shape(),
+                bias.shape(),
+                x.shape()
+            ),
+        );
+    }
+    if out.numel() != x.numel() {
+        return shape_err(OP, format!("output {:?} differs in size from the input {:?}", out.shape(), x.shape()));
+    }
+    if !(eps >= 0.0 && eps.is_finite()) {
+        return shape_err(OP, format!("eps {eps} must be a finite non-negative number"));
+    }
+    if x.buffer() == out.buffer() {
+        return shape_err(OP, "input and output must be different buffers");
+    }
+    let rows = x.numel() / c;
+    let plan = RowPlan::new(gpu, c);
+    let iters = plan.norm_iters(rows);
+    let mut constants = plan.constants();
+    constants.push(("ACT", act.code()));
+    let pipeline = gpu.pipeline(plan.shader(&SHADER, &SHADER_PORTABLE), "main", &constants)?;
+    let params = [
+        rows as u32,
+        c as u32,
+        x.offset() as u32,
+        out.offset() as u32,
+        weight.offset() as u32,
+        bias.offset() as u32,
+        eps.to_bits(),
+        iters as u32,
+    ];
+    let label = format!("{OP}.{act:?}[team {} x {}, {iters} rows]", plan.team, plan.per);
+    gpu.kernel(label, pipeline, &params, &[x, weight, bias, out], plan.grid_iters(gpu, rows, iters)?)
+}
+
+/// The DCN guide's LayerNorm + GELU on [2000, 256] rows.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let mut rng = Rng::new(12);
+    let (rows, c) = (2000, 256);
+    let x = rng.vec(rows * c, -3.0, 5.0);
+    let w = rng.vec(c, 0.5, 1.5);
+    let b = rng.vec(c, -0.5, 0.5);
+    let xt = gpu.upload(&x, &[rows, c])?;
+    let (wt, bt) = (gpu.upload(&w, &[c])?, gpu.upload(&b, &[c])?);
+    let out = gpu.zeros(&[rows, c], DType::F32)?;
+    let k = layer_norm(gpu, &xt, &wt, &bt, 1e-6, Act::Gelu, &out)?;
+    let want = reference::layer_norm(&x, c, &w, &b, 1e-6, Act::Gelu);
+    run_check(gpu, "layer_norm+gelu [2000,256]", &[&k], &out, &want, Tol { abs: 2e-6, rel: 2e-6 })
+}

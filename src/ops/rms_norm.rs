@@ -1,0 +1,67 @@
+//! RMSNorm over the last dimension, as mamba-ssm (`shaders/rms_norm.wgsl`).
+
+use super::rows::{RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
+use super::{check_f32, check_nonempty, run_check, Check};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::reference::{rms_norm as reference, Rng, Tol};
+
+const SRC: &str = include_str!("../../shaders/rms_norm.wgsl");
+/// Team reductions with subgroup operations.
+pub const SHADER: Shader = Shader { name: "rms_norm", parts: &[REDUCE_SUBGROUP, SRC] };
+/// Team reductions through workgroup memory (devices without fixed-size subgroups).
+pub const SHADER_PORTABLE: Shader = Shader { name: "rms_norm.portable", parts: &[REDUCE_WORKGROUP, SRC] };
+
+const OP: &str = "rms_norm";
+
+/// `out = x * rsqrt(mean(x^2) + eps) * weight` over the last dimension `C` of `x` (channels-last
+/// `[rows, C]`, any leading shape); `weight` holds `C` values, `out` as many as `x`. Tensors must not alias.
+pub fn rms_norm(gpu: &Gpu, x: &Tensor, weight: &Tensor, eps: f32, out: &Tensor) -> Result<Kernel> {
+    check_f32(OP, &[x, weight, out])?;
+    check_nonempty(OP, &[x, out])?;
+    let c = x.shape().last().copied().unwrap_or(1);
+    if weight.numel() != c {
+        return shape_err(
+            OP,
+            format!("weight {:?} must hold the {c} channels of the input {:?}", weight.shape(), x.shape()),
+        );
+    }
+    if out.numel() != x.numel() {
+        return shape_err(OP, format!("output {:?} differs in size from the input {:?}", out.shape(), x.shape()));
+    }
+    if !(eps >= 0.0 && eps.is_finite()) {
+        return shape_err(OP, format!("eps {eps} must be a finite non-negative number"));
+    }
+    if x.buffer() == out.buffer() {
+        return shape_err(OP, "input and output must be different buffers");
+    }
+    let rows = x.numel() / c;
+    let plan = RowPlan::new(gpu, c);
+    let pipeline = gpu.pipeline(plan.shader(&SHADER, &SHADER_PORTABLE), "main", &plan.constants())?;
+    let iters = plan.norm_iters(rows);
+    let params = [
+        rows as u32,
+        c as u32,
+        x.offset() as u32,
+        out.offset() as u32,
+        weight.offset() as u32,
+        eps.to_bits(),
+        iters as u32,
+    ];
+    let label = format!("{OP}[team {} x {}, {iters} rows]", plan.team, plan.per);
+    gpu.kernel(label, pipeline, &params, &[x, weight, out], plan.grid_iters(gpu, rows, iters)?)
+}
+
+/// A Mamba block's RMSNorm (eps 1e-5) on [2000, 128] rows.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let mut rng = Rng::new(13);
+    let (rows, c) = (2000, 128);
+    let x = rng.vec(rows * c, -3.0, 3.0);
+    let w = rng.vec(c, 0.5, 1.5);
+    let xt = gpu.upload(&x, &[rows, c])?;
+    let wt = gpu.upload(&w, &[c])?;
+    let out = gpu.zeros(&[rows, c], DType::F32)?;
+    let k = rms_norm(gpu, &xt, &wt, 1e-5, &out)?;
+    let want = reference::rms_norm(&x, c, &w, 1e-5);
+    run_check(gpu, "rms_norm [2000,128]", &[&k], &out, &want, Tol { abs: 1e-6, rel: 2e-6 })
+}

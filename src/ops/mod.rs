@@ -1,15 +1,24 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
+pub mod batch_norm;
 pub mod causal_conv1d;
 pub mod conv2d;
 pub mod conv_transpose2d;
+pub mod copy;
 pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
+pub mod layer_norm;
 pub mod matmul;
+pub mod max_pool2d;
+pub mod rms_norm;
 pub mod selective_scan;
 pub mod seq;
+pub mod softmax;
+pub mod upsample_nearest;
+
+mod rows;
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -18,6 +27,7 @@ use crate::reference::{compare, Tol};
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
     let mut v = vec![];
+    v.push(copy::SHADER);
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
     v.extend(conv_transpose2d::SHADERS.both());
@@ -26,8 +36,16 @@ pub fn shaders() -> Vec<Shader> {
     v.push(dcnv3::SHADER_VEC4);
     v.push(elementwise::SHADER);
     v.extend(gemm::SHADERS.both());
+    v.push(layer_norm::SHADER);
+    v.push(layer_norm::SHADER_PORTABLE);
+    v.push(max_pool2d::SHADER);
+    v.push(rms_norm::SHADER);
+    v.push(rms_norm::SHADER_PORTABLE);
     v.push(selective_scan::SHADER);
     v.push(selective_scan::SHADER_SUBGROUP);
+    v.push(softmax::SHADER);
+    v.push(softmax::SHADER_PORTABLE);
+    v.push(upsample_nearest::SHADER);
     v
 }
 
@@ -49,6 +67,12 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         gemm::self_check,
         conv2d::self_check,
         conv_transpose2d::self_check,
+        max_pool2d::self_check,
+        upsample_nearest::self_check,
+        copy::self_check,
+        softmax::self_check,
+        layer_norm::self_check,
+        rms_norm::self_check,
         causal_conv1d::self_check,
         selective_scan::self_check,
         dcnv3::self_check,

@@ -3,13 +3,20 @@
 //! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
 //! share no code with the shaders.
 
+pub mod batch_norm;
 pub mod causal_conv1d;
 pub mod conv2d;
 pub mod conv_transpose2d;
+pub mod copy;
 pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
+pub mod layer_norm;
+pub mod max_pool2d;
+pub mod rms_norm;
 pub mod selective_scan;
+pub mod softmax;
+pub mod upsample_nearest;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

@@ -2,6 +2,9 @@
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
 pub mod elementwise;
+pub mod scan;
+
+pub use scan::{Count, Passes};
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -9,7 +12,7 @@ use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
-    vec![elementwise::SHADER]
+    vec![elementwise::SHADER, scan::SHADER, scan::SHADER_PORTABLE]
 }
 
 /// One operator run once on random input against its CPU reference (`bevdilation devices`).
@@ -25,7 +28,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check]
+    vec![elementwise::self_check, scan::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.
@@ -59,4 +62,25 @@ pub(crate) fn check_nonempty(op: &'static str, ts: &[&Tensor]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Like [`run_check`] for exact u32 results: the downloads of `outs`, concatenated, must equal `want`.
+/// `max_abs_err` is the largest difference (as f32), the tolerance zero.
+pub(crate) fn run_check_u32(gpu: &Gpu, op: &str, kernels: &[&Kernel], outs: &[&Tensor], want: &[u32]) -> Result<Check> {
+    let times = gpu.run_profiled(kernels)?;
+    let mut got: Vec<u32> = Vec::new();
+    for t in outs {
+        got.extend(gpu.download::<u32>(t)?);
+    }
+    if got.len() != want.len() {
+        return Err(crate::Error::Invalid(format!("{op}: {} results, the reference has {}", got.len(), want.len())));
+    }
+    let worst = got.iter().zip(want).map(|(&g, &w)| g.abs_diff(w)).max().unwrap_or(0);
+    Ok(Check {
+        op: op.to_string(),
+        passed: worst == 0,
+        max_abs_err: worst as f32,
+        tol: Tol { abs: 0.0, rel: 0.0 },
+        gpu_ms: times.iter().map(|t| t.ms).sum(),
+    })
 }

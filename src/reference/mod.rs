@@ -3,7 +3,9 @@
 //! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
 //! share no code with the shaders.
 
+pub mod compact;
 pub mod elementwise;
+pub mod scan;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

@@ -1,0 +1,327 @@
+//! Exclusive prefix sum of u32 (`shaders/scan.wgsl`): multi-level reduce-then-scan (block sums,
+//! a scan of the block sums, a down-sweep that adds them back), with the total written to its own u32.
+//!
+//! No workgroup waits for another, so it runs on devices without forward-progress guarantees
+//! (lavapipe). The element count is read by the shaders from a u32 in a GPU buffer ([`Count`]), so a
+//! count produced on the GPU needs no host round trip: the grids are then sized for the capacity and
+//! surplus workgroups return at once. Sums wrap modulo 2^32.
+
+use super::{run_check_u32, Check};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Grid, Kernel, Shader, Tensor};
+use crate::reference::{scan as reference, Rng};
+
+/// Workgroup-wide scans on subgroup operations (prelude; `override SG`).
+pub const WORKGROUP_SCAN_SUBGROUP: &str = include_str!("../../shaders/workgroup_scan_subgroup.wgsl");
+/// Workgroup-wide scans in workgroup memory only (prelude for devices without subgroups).
+pub const WORKGROUP_SCAN: &str = include_str!("../../shaders/workgroup_scan.wgsl");
+
+const SCAN_WGSL: &str = include_str!("../../shaders/scan.wgsl");
+pub const SHADER: Shader = Shader { name: "scan", parts: &[WORKGROUP_SCAN_SUBGROUP, SCAN_WGSL] };
+pub const SHADER_PORTABLE: Shader = Shader { name: "scan.portable", parts: &[WORKGROUP_SCAN, SCAN_WGSL] };
+
+/// Workgroup size of the scan kernels.
+const WG: u32 = 256;
+/// Elements per block: one workgroup of `WG` invocations, 16 contiguous elements each.
+pub const BLOCK: usize = 4096;
+
+/// How many elements a prepared operation processes.
+#[derive(Clone, Copy, Debug)]
+pub enum Count<'a> {
+    /// Known on the host when the kernels are prepared; the grids are sized for exactly this many.
+    Host(usize),
+    /// Read when the kernels run from the first element of this u32 tensor (e.g. a counter an earlier
+    /// kernel wrote, with no host sync). Values above the prepared capacity are clamped to it.
+    Device(&'a Tensor),
+}
+
+/// A [`Count`] as the shaders see it: a u32 in a GPU buffer, and the host value when known.
+#[derive(Clone, Debug)]
+pub(crate) struct CountSource {
+    pub tensor: Tensor,
+    pub host: Option<usize>,
+}
+
+impl CountSource {
+    pub fn new(gpu: &Gpu, op: &'static str, count: Count, capacity: usize) -> Result<CountSource> {
+        match count {
+            Count::Host(n) => {
+                if n > capacity {
+                    return shape_err(op, format!("count {n} exceeds the prepared capacity {capacity}"));
+                }
+                Ok(CountSource { tensor: gpu.upload(&[n as u32], &[1])?, host: Some(n) })
+            }
+            Count::Device(t) => {
+                if t.dtype() != DType::U32 || t.numel() == 0 {
+                    return shape_err(
+                        op,
+                        format!(
+                            "the count must be a u32 tensor of at least one element, got {:?} {:?}",
+                            t.dtype(),
+                            t.shape()
+                        ),
+                    );
+                }
+                Ok(CountSource { tensor: t.clone(), host: None })
+            }
+        }
+    }
+    /// The largest count the kernels may see: the host value, else `capacity`.
+    pub fn bound(&self, capacity: usize) -> usize {
+        self.host.unwrap_or(capacity)
+    }
+}
+
+/// The kernels of a multi-pass operation, in order, with the small buffers they own. Record them with
+/// `gpu.run(&passes.kernels())`, alone or among other kernels.
+#[derive(Debug)]
+pub struct Passes {
+    pub list: Vec<Kernel>,
+    /// Buffers the kernels read (e.g. a host count), kept alive with them.
+    _keep: Vec<Tensor>,
+}
+
+impl Passes {
+    pub(crate) fn new(list: Vec<Kernel>, keep: Vec<Tensor>) -> Passes {
+        Passes { list, _keep: keep }
+    }
+    pub fn kernels(&self) -> Vec<&Kernel> {
+        self.list.iter().collect()
+    }
+}
+
+/// The subgroup size to build the workgroup scans on for a workgroup of `wg`, or `None` for the portable prelude.
+pub(crate) fn subgroup_variant(gpu: &Gpu, wg: u32) -> Option<u32> {
+    gpu.subgroup_size().filter(|&s| s >= 4 && wg % s == 0 && wg / s <= 64)
+}
+
+/// The pipeline for `entry`, built on the subgroup prelude where the device allows it.
+pub(crate) fn pipeline(
+    gpu: &Gpu,
+    (subgroup, portable): (&Shader, &Shader),
+    wg: u32,
+    entry: &str,
+    constants: &[(&str, f64)],
+) -> Result<std::sync::Arc<wgpu::ComputePipeline>> {
+    match subgroup_variant(gpu, wg) {
+        Some(sg) => {
+            let mut c = constants.to_vec();
+            c.push(("SG", sg as f64));
+            gpu.pipeline(subgroup, entry, &c)
+        }
+        None => gpu.pipeline(portable, entry, constants),
+    }
+}
+
+/// A linear grid for `items` elements at `per_wg` per workgroup.
+pub(crate) fn grid_for(gpu: &Gpu, items: usize, per_wg: usize) -> Result<Grid> {
+    gpu.grid(items.div_ceil(per_wg) as u64)
+}
+
+/// Levels of a scan of `len` elements: 1 when it fits one block.
+fn levels_for(len: usize) -> usize {
+    let (mut levels, mut m) = (1, len);
+    while m > BLOCK {
+        m = m.div_ceil(BLOCK);
+        levels += 1;
+    }
+    levels
+}
+
+/// A scan job inside this crate: the length is `ceil(count / n_div) * n_mul`.
+pub(crate) struct Job<'a> {
+    pub count: &'a CountSource,
+    /// Counts are clamped to this on the GPU.
+    pub count_cap: usize,
+    pub n_div: usize,
+    pub n_mul: usize,
+    pub src: &'a Tensor,
+    pub dst: &'a Tensor,
+    pub total: Option<&'a Tensor>,
+    /// Stream compaction instead of a scan: `src` holds flags, `dst` receives the kept values
+    /// (`Some(values)`) or indices (`None`).
+    pub compact: Option<Option<&'a Tensor>>,
+}
+
+/// A prepared exclusive scan of up to `capacity` u32 elements: the block-sum scratch of every level.
+#[derive(Debug)]
+pub struct Scan {
+    capacity: usize,
+    /// Level k >= 1: (block sums of level k - 1, their exclusive scan).
+    levels: Vec<(Tensor, Tensor)>,
+    /// Where the total goes when the caller does not want it.
+    scratch_total: Tensor,
+}
+
+impl Scan {
+    /// Allocates the scratch for scans of up to `capacity` elements.
+    pub fn new(gpu: &Gpu, capacity: usize) -> Result<Scan> {
+        if capacity > u32::MAX as usize {
+            return shape_err("scan", format!("capacity {capacity} does not fit u32 indices"));
+        }
+        // At least one level of block sums: compaction always runs reduce, top, down.
+        let n_levels = levels_for(capacity).max(2);
+        let mut levels = Vec::new();
+        let mut len = capacity;
+        for _ in 1..n_levels {
+            len = len.div_ceil(BLOCK).max(1);
+            levels.push((gpu.zeros(&[len], DType::U32)?, gpu.zeros(&[len], DType::U32)?));
+        }
+        Ok(Scan { capacity, levels, scratch_total: gpu.zeros(&[1], DType::U32)? })
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// `output[i] = input[0] + .. + input[i-1]` for `i < n` and `total[0] = input[0] + .. + input[n-1]`
+    /// (wrapping). `n = 0` writes nothing but `total[0] = 0`. `input` and `output` must be u32 with at
+    /// least `n` (for [`Count::Device`]: `capacity`) elements and different buffers; `total` a u32 tensor.
+    pub fn kernels(&self, gpu: &Gpu, input: &Tensor, output: &Tensor, total: &Tensor, count: Count) -> Result<Passes> {
+        const OP: &str = "scan";
+        let count = CountSource::new(gpu, OP, count, self.capacity)?;
+        check_u32(OP, &[("input", input), ("output", output), ("total", total)])?;
+        let n = count.bound(self.capacity);
+        check_len(OP, &[("input", input), ("output", output)], n)?;
+        if total.numel() == 0 {
+            return shape_err(OP, "total must hold one element");
+        }
+        check_distinct(OP, &[("input", input), ("output", output), ("total", total)])?;
+        let job = Job {
+            count: &count,
+            count_cap: self.capacity,
+            n_div: 1,
+            n_mul: 1,
+            src: input,
+            dst: output,
+            total: Some(total),
+            compact: None,
+        };
+        let list = self.build(gpu, &job)?;
+        Ok(Passes::new(list, vec![count.tensor.clone()]))
+    }
+
+    /// The kernels of `job`: reduce levels 0..L-1, the top level, then the down-sweeps back to level 0.
+    pub(crate) fn build(&self, gpu: &Gpu, job: &Job) -> Result<Vec<Kernel>> {
+        let len_of = |count: usize| count.div_ceil(job.n_div) * job.n_mul;
+        let max_len = len_of(job.count.bound(job.count_cap));
+        let mut n_levels = levels_for(max_len);
+        if job.compact.is_some() {
+            n_levels = n_levels.max(2);
+        }
+        if max_len > self.capacity || n_levels - 1 > self.levels.len() {
+            return shape_err("scan", format!("{max_len} elements exceed the prepared capacity {}", self.capacity));
+        }
+        let shaders = (&SHADER, &SHADER_PORTABLE);
+        let flags = job.compact.is_some();
+        let count_off = job.count.tensor.offset() as u32;
+        let cap = job.count_cap.min(u32::MAX as usize) as u32;
+        let params = |level: usize, src: &Tensor, dst: &Tensor, aux: &Tensor, val_off: usize, has_vals: bool| {
+            let level_div = (BLOCK as u64).pow(level as u32).min(u32::MAX as u64) as u32;
+            vec![
+                count_off,
+                job.n_div as u32,
+                job.n_mul as u32,
+                level_div,
+                src.offset() as u32,
+                dst.offset() as u32,
+                aux.offset() as u32,
+                val_off as u32,
+                has_vals as u32,
+                cap,
+            ]
+        };
+        // Level k's input: the caller's source for k = 0, else the block sums of level k - 1.
+        let data = |k: usize| if k == 0 { job.src } else { &self.levels[k - 1].0 };
+        // Level k's output: the caller's destination for k = 0, else the scanned block sums of level k - 1.
+        let out = |k: usize| if k == 0 { job.dst } else { &self.levels[k - 1].1 };
+        let level_len = |k: usize| max_len.div_ceil(BLOCK.pow(k as u32));
+        let grid = |k: usize| grid_for(gpu, level_len(k), BLOCK);
+        let count_t = &job.count.tensor;
+        let mut list = Vec::new();
+        for k in 0..n_levels - 1 {
+            let pl = pipeline(gpu, shaders, WG, "reduce", &[("FLAGS", (flags && k == 0) as u32 as f64)])?;
+            let sums = &self.levels[k].0;
+            let p = params(k, data(k), sums, sums, 0, false);
+            list.push(gpu.kernel(format!("scan.reduce{k}"), pl, &p, &[count_t, data(k), sums], grid(k)?)?);
+        }
+        let top = n_levels - 1;
+        let total = job.total.unwrap_or(&self.scratch_total);
+        let pl = pipeline(gpu, shaders, WG, "top", &[])?;
+        let p = params(top, data(top), out(top), total, 0, false);
+        list.push(gpu.kernel(
+            format!("scan.top{top}"),
+            pl,
+            &p,
+            &[count_t, data(top), out(top), total],
+            gpu.grid(1)?,
+        )?);
+        for k in (0..n_levels - 1).rev() {
+            let offsets = &self.levels[k].1;
+            match (k, job.compact) {
+                (0, Some(values)) => {
+                    let pl = pipeline(gpu, shaders, WG, "compact_down", &[])?;
+                    let vals = values.unwrap_or(job.src);
+                    let p = params(0, job.src, job.dst, offsets, vals.offset(), values.is_some());
+                    let tensors = [count_t, job.src, job.dst, offsets, vals];
+                    list.push(gpu.kernel("compact.down0", pl, &p, &tensors, grid(0)?)?);
+                }
+                _ => {
+                    let pl = pipeline(gpu, shaders, WG, "down", &[])?;
+                    let p = params(k, data(k), out(k), offsets, 0, false);
+                    list.push(gpu.kernel(
+                        format!("scan.down{k}"),
+                        pl,
+                        &p,
+                        &[count_t, data(k), out(k), offsets],
+                        grid(k)?,
+                    )?);
+                }
+            }
+        }
+        Ok(list)
+    }
+}
+
+pub(crate) fn check_u32(op: &'static str, ts: &[(&str, &Tensor)]) -> Result<()> {
+    for (name, t) in ts {
+        if t.dtype() != DType::U32 {
+            return shape_err(op, format!("{name} must be u32, got {:?} of shape {:?}", t.dtype(), t.shape()));
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn check_len(op: &'static str, ts: &[(&str, &Tensor)], n: usize) -> Result<()> {
+    for (name, t) in ts {
+        if t.numel() < n {
+            return shape_err(op, format!("{name} has {} elements, fewer than the count {n}", t.numel()));
+        }
+    }
+    Ok(())
+}
+
+/// Tensors bound together must be different buffers (a buffer may not be read and written by one dispatch).
+pub(crate) fn check_distinct(op: &'static str, ts: &[(&str, &Tensor)]) -> Result<()> {
+    for (i, (a, ta)) in ts.iter().enumerate() {
+        for (b, tb) in &ts[i + 1..] {
+            if ta.buffer() == tb.buffer() {
+                return shape_err(op, format!("{a} and {b} share a buffer; they must not alias"));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A two-level scan of random values against the reference.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let n = 300_001;
+    let mut rng = Rng::new(11);
+    let x: Vec<u32> = (0..n).map(|_| rng.below(1000) as u32).collect();
+    let scan = Scan::new(gpu, n)?;
+    let (xt, out, total) = (gpu.upload(&x, &[n])?, gpu.zeros(&[n], DType::U32)?, gpu.zeros(&[1], DType::U32)?);
+    let passes = scan.kernels(gpu, &xt, &out, &total, Count::Host(n))?;
+    let (mut want, sum) = reference::exclusive_scan(&x);
+    want.push(sum);
+    run_check_u32(gpu, "scan [300001]", &passes.kernels(), &[&out, &total], &want)
+}

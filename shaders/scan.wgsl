@@ -1,13 +1,11 @@
-// Exclusive prefix sum of u32 (wrapping modulo 2^32) by multi-level reduce-then-scan, and stream
-// compaction on top of it. No workgroup ever waits for another (no look-back, no spin locks): each
+// Exclusive prefix sum of u32 (wrapping modulo 2^32) by multi-level reduce-then-scan (compact.wgsl
+// appends the compaction's down-sweep). No workgroup ever waits for another (no look-back, no spin locks): each
 // level is its own dispatch, so it needs no forward-progress guarantee.
 // Layout: flat u32 arrays addressed from element offsets. A level of `len` elements is cut into
 // blocks of B = WG * ITEMS; invocation t of block b owns the contiguous elements b*B + t*ITEMS ..+ITEMS.
 //   reduce:       dst[dst_off + b] = sum of block b of src (FLAGS: the count of its nonzero elements)
 //   top:          one workgroup, len <= B: dst[dst_off + i] = exclusive scan of src; aux[aux_off] = total
 //   down:         dst[dst_off + i] = exclusive scan of src within its block + aux[aux_off + b]
-//   compact_down: for each src[i] != 0, in order: dst[dst_off + aux[aux_off + b] + rank of i among the
-//                 nonzero flags of block b] = vals[val_off + i] (or i when has_vals == 0)
 // The length is read on the GPU: len = ceil(ceil(min(count[count_off], cap) / n_div) * n_mul / level_div), so
 // the same kernels serve host-known and GPU-produced counts; workgroups past the end return at once.
 // The workgroup grid may be split over x, y, z (linear index = x + nx * (y + ny * z)).
@@ -38,7 +36,6 @@ struct Params {
 @group(0) @binding(2) var<storage, read> src: array<u32>;
 @group(0) @binding(3) var<storage, read_write> dst: array<u32>;
 @group(0) @binding(4) var<storage, read_write> aux: array<u32>;
-@group(0) @binding(5) var<storage, read> vals: array<u32>;
 
 fn ceil_div(a: u32, b: u32) -> u32 {
     return a / b + select(0u, 1u, a % b != 0u);
@@ -128,38 +125,6 @@ fn down(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let i = base + j;
         if (i < len) {
             dst[p.dst_off + i] = off + v[j];
-        }
-    }
-}
-
-@compute @workgroup_size(WG)
-fn compact_down(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                @builtin(local_invocation_index) t: u32) {
-    let len = level_len();
-    let b = block_index(wid, nwg);
-    if (b >= ceil_div(len, B)) {
-        return;
-    }
-    let base = b * B + t * ITEMS;
-    // Bit j of `keep`: element base + j is kept.
-    var keep = 0u;
-    for (var j = 0u; j < ITEMS; j++) {
-        let i = base + j;
-        if (i < len && src[p.src_off + i] != 0u) {
-            keep |= 1u << j;
-        }
-    }
-    let r = wg_scan(countOneBits(keep), t);
-    var pos = aux[p.aux_off + b] + r.x;
-    for (var j = 0u; j < ITEMS; j++) {
-        if ((keep & (1u << j)) != 0u) {
-            let i = base + j;
-            var v = i;
-            if (p.has_vals != 0u) {
-                v = vals[p.val_off + i];
-            }
-            dst[p.dst_off + pos] = v;
-            pos += 1u;
         }
     }
 }

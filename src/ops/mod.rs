@@ -1,6 +1,7 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
+pub mod compact;
 pub mod elementwise;
 pub mod scan;
 
@@ -12,7 +13,7 @@ use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
-    vec![elementwise::SHADER, scan::SHADER, scan::SHADER_PORTABLE]
+    vec![compact::SHADER, compact::SHADER_PORTABLE, elementwise::SHADER, scan::SHADER, scan::SHADER_PORTABLE]
 }
 
 /// One operator run once on random input against its CPU reference (`bevdilation devices`).
@@ -28,7 +29,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check, scan::self_check]
+    vec![elementwise::self_check, scan::self_check, compact::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

@@ -138,9 +138,33 @@ pub(crate) struct Job<'a> {
     pub src: &'a Tensor,
     pub dst: &'a Tensor,
     pub total: Option<&'a Tensor>,
-    /// Stream compaction instead of a scan: `src` holds flags, `dst` receives the kept values
-    /// (`Some(values)`) or indices (`None`).
-    pub compact: Option<Option<&'a Tensor>>,
+    /// For a compaction: level 0 counts nonzero elements, there are at least two levels, and the
+    /// level-0 down-sweep is left to the caller (it reads [`Scan::block_offsets`]).
+    pub flags: bool,
+}
+
+impl Job<'_> {
+    /// The largest length the kernels may see.
+    fn max_len(&self) -> usize {
+        self.count.bound(self.count_cap).div_ceil(self.n_div) * self.n_mul
+    }
+
+    /// The shader's `Params` for a kernel of level `level` (see scan.wgsl).
+    pub fn params(&self, level: usize, src: &Tensor, dst: &Tensor, aux: &Tensor, vals: Option<&Tensor>) -> Vec<u32> {
+        let level_div = (BLOCK as u64).pow(level as u32).min(u32::MAX as u64) as u32;
+        vec![
+            self.count.tensor.offset() as u32,
+            self.n_div as u32,
+            self.n_mul as u32,
+            level_div,
+            src.offset() as u32,
+            dst.offset() as u32,
+            aux.offset() as u32,
+            vals.map_or(0, |v| v.offset() as u32),
+            vals.is_some() as u32,
+            self.count_cap.min(u32::MAX as usize) as u32,
+        ]
+    }
 }
 
 /// A prepared exclusive scan of up to `capacity` u32 elements: the block-sum scratch of every level.
@@ -195,89 +219,52 @@ impl Scan {
             src: input,
             dst: output,
             total: Some(total),
-            compact: None,
+            flags: false,
         };
         let list = self.build(gpu, &job)?;
         Ok(Passes::new(list, vec![count.tensor.clone()]))
     }
 
+    /// The exclusive scan of the block sums of level 0 (the offsets a level-0 down-sweep adds).
+    pub(crate) fn block_offsets(&self) -> &Tensor {
+        &self.levels[0].1
+    }
+
     /// The kernels of `job`: reduce levels 0..L-1, the top level, then the down-sweeps back to level 0.
     pub(crate) fn build(&self, gpu: &Gpu, job: &Job) -> Result<Vec<Kernel>> {
-        let len_of = |count: usize| count.div_ceil(job.n_div) * job.n_mul;
-        let max_len = len_of(job.count.bound(job.count_cap));
+        let max_len = job.max_len();
         let mut n_levels = levels_for(max_len);
-        if job.compact.is_some() {
+        if job.flags {
             n_levels = n_levels.max(2);
         }
         if max_len > self.capacity || n_levels - 1 > self.levels.len() {
             return shape_err("scan", format!("{max_len} elements exceed the prepared capacity {}", self.capacity));
         }
         let shaders = (&SHADER, &SHADER_PORTABLE);
-        let flags = job.compact.is_some();
-        let count_off = job.count.tensor.offset() as u32;
-        let cap = job.count_cap.min(u32::MAX as usize) as u32;
-        let params = |level: usize, src: &Tensor, dst: &Tensor, aux: &Tensor, val_off: usize, has_vals: bool| {
-            let level_div = (BLOCK as u64).pow(level as u32).min(u32::MAX as u64) as u32;
-            vec![
-                count_off,
-                job.n_div as u32,
-                job.n_mul as u32,
-                level_div,
-                src.offset() as u32,
-                dst.offset() as u32,
-                aux.offset() as u32,
-                val_off as u32,
-                has_vals as u32,
-                cap,
-            ]
-        };
         // Level k's input: the caller's source for k = 0, else the block sums of level k - 1.
         let data = |k: usize| if k == 0 { job.src } else { &self.levels[k - 1].0 };
         // Level k's output: the caller's destination for k = 0, else the scanned block sums of level k - 1.
         let out = |k: usize| if k == 0 { job.dst } else { &self.levels[k - 1].1 };
-        let level_len = |k: usize| max_len.div_ceil(BLOCK.pow(k as u32));
-        let grid = |k: usize| grid_for(gpu, level_len(k), BLOCK);
-        let count_t = &job.count.tensor;
+        let grid = |k: usize| grid_for(gpu, max_len.div_ceil(BLOCK.pow(k as u32)), BLOCK);
+        let count = &job.count.tensor;
         let mut list = Vec::new();
         for k in 0..n_levels - 1 {
-            let pl = pipeline(gpu, shaders, WG, "reduce", &[("FLAGS", (flags && k == 0) as u32 as f64)])?;
+            let pl = pipeline(gpu, shaders, WG, "reduce", &[("FLAGS", (job.flags && k == 0) as u32 as f64)])?;
             let sums = &self.levels[k].0;
-            let p = params(k, data(k), sums, sums, 0, false);
-            list.push(gpu.kernel(format!("scan.reduce{k}"), pl, &p, &[count_t, data(k), sums], grid(k)?)?);
+            let p = job.params(k, data(k), sums, sums, None);
+            list.push(gpu.kernel(format!("scan.reduce{k}"), pl, &p, &[count, data(k), sums], grid(k)?)?);
         }
         let top = n_levels - 1;
         let total = job.total.unwrap_or(&self.scratch_total);
         let pl = pipeline(gpu, shaders, WG, "top", &[])?;
-        let p = params(top, data(top), out(top), total, 0, false);
-        list.push(gpu.kernel(
-            format!("scan.top{top}"),
-            pl,
-            &p,
-            &[count_t, data(top), out(top), total],
-            gpu.grid(1)?,
-        )?);
-        for k in (0..n_levels - 1).rev() {
+        let p = job.params(top, data(top), out(top), total, None);
+        list.push(gpu.kernel(format!("scan.top{top}"), pl, &p, &[count, data(top), out(top), total], gpu.grid(1)?)?);
+        let last = if job.flags { 1 } else { 0 };
+        for k in (last..n_levels - 1).rev() {
             let offsets = &self.levels[k].1;
-            match (k, job.compact) {
-                (0, Some(values)) => {
-                    let pl = pipeline(gpu, shaders, WG, "compact_down", &[])?;
-                    let vals = values.unwrap_or(job.src);
-                    let p = params(0, job.src, job.dst, offsets, vals.offset(), values.is_some());
-                    let tensors = [count_t, job.src, job.dst, offsets, vals];
-                    list.push(gpu.kernel("compact.down0", pl, &p, &tensors, grid(0)?)?);
-                }
-                _ => {
-                    let pl = pipeline(gpu, shaders, WG, "down", &[])?;
-                    let p = params(k, data(k), out(k), offsets, 0, false);
-                    list.push(gpu.kernel(
-                        format!("scan.down{k}"),
-                        pl,
-                        &p,
-                        &[count_t, data(k), out(k), offsets],
-                        grid(k)?,
-                    )?);
-                }
-            }
+            let pl = pipeline(gpu, shaders, WG, "down", &[])?;
+            let p = job.params(k, data(k), out(k), offsets, None);
+            list.push(gpu.kernel(format!("scan.down{k}"), pl, &p, &[count, data(k), out(k), offsets], grid(k)?)?);
         }
         Ok(list)
     }

@@ -1,0 +1,104 @@
+//! Stream compaction (`shaders/compact.wgsl` on top of `shaders/scan.wgsl`): keeps, in order, the
+//! elements whose flag is nonzero and writes how many were kept to a u32 (which can drive later
+//! passes through [`Count::Device`]).
+//!
+//! Kernels: the scan's level-0 reduce counting nonzero flags per block, the scan of those counts
+//! (whose total is the kept count), then a down-sweep that writes each kept element to its rank.
+
+use super::scan::{check_distinct, check_len, check_u32, pipeline, CountSource, Job, Scan, BLOCK, WORKGROUP_SCAN};
+use super::scan::{grid_for, WORKGROUP_SCAN_SUBGROUP};
+use super::{run_check_u32, Check, Count, Passes};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Shader, Tensor};
+use crate::reference::{compact as reference, Rng};
+
+const SCAN_WGSL: &str = include_str!("../../shaders/scan.wgsl");
+const COMPACT_WGSL: &str = include_str!("../../shaders/compact.wgsl");
+pub const SHADER: Shader = Shader { name: "compact", parts: &[WORKGROUP_SCAN_SUBGROUP, SCAN_WGSL, COMPACT_WGSL] };
+pub const SHADER_PORTABLE: Shader =
+    Shader { name: "compact.portable", parts: &[WORKGROUP_SCAN, SCAN_WGSL, COMPACT_WGSL] };
+
+/// A prepared compaction of up to `capacity` elements (the scan scratch it needs).
+#[derive(Debug)]
+pub struct Compact {
+    scan: Scan,
+}
+
+impl Compact {
+    pub fn new(gpu: &Gpu, capacity: usize) -> Result<Compact> {
+        Ok(Compact { scan: Scan::new(gpu, capacity)? })
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.scan.capacity()
+    }
+
+    /// For `i < n` in order, where `flags[i] != 0`: appends `values[i]` (or `i` when `values` is
+    /// `None`) to `out`, and writes the number appended to `kept[0]`. `n = 0` keeps nothing and writes
+    /// `kept[0] = 0`. `flags` is u32; `values` and `out` are 4-byte elements of one dtype (f32 moves
+    /// bit-exactly), or u32 for indices; `flags`, `values` and `out` hold at least `n` (for
+    /// [`Count::Device`]: `capacity`) elements, and all are different buffers.
+    pub fn kernels(
+        &self,
+        gpu: &Gpu,
+        flags: &Tensor,
+        values: Option<&Tensor>,
+        out: &Tensor,
+        kept: &Tensor,
+        count: Count,
+    ) -> Result<Passes> {
+        const OP: &str = "compact";
+        let cap = self.capacity();
+        let count = CountSource::new(gpu, OP, count, cap)?;
+        check_u32(OP, &[("flags", flags), ("kept", kept)])?;
+        let out_dtype = values.map_or(DType::U32, |v| v.dtype());
+        if out.dtype() != out_dtype || out_dtype.size() != 4 {
+            return shape_err(OP, format!("out is {:?}; the values (or indices) are {out_dtype:?}", out.dtype()));
+        }
+        let n = count.bound(cap);
+        check_len(OP, &[("flags", flags), ("out", out)], n)?;
+        if let Some(v) = values {
+            check_len(OP, &[("values", v)], n)?;
+            check_distinct(OP, &[("values", v), ("out", out), ("kept", kept)])?;
+        }
+        check_distinct(OP, &[("flags", flags), ("out", out), ("kept", kept)])?;
+        if kept.numel() == 0 {
+            return shape_err(OP, "kept must hold one element");
+        }
+        let job = Job {
+            count: &count,
+            count_cap: cap,
+            n_div: 1,
+            n_mul: 1,
+            src: flags,
+            dst: out,
+            total: Some(kept),
+            flags: true,
+        };
+        let mut list = self.scan.build(gpu, &job)?;
+        let offsets = self.scan.block_offsets();
+        let vals = values.unwrap_or(flags);
+        let pl = pipeline(gpu, (&SHADER, &SHADER_PORTABLE), 256, "compact_down", &[])?;
+        let p = job.params(0, flags, out, offsets, values);
+        let tensors = [&count.tensor, flags, out, offsets, vals];
+        list.push(gpu.kernel("compact.down0", pl, &p, &tensors, grid_for(gpu, n, BLOCK)?)?);
+        Ok(Passes::new(list, vec![count.tensor]))
+    }
+}
+
+/// Compaction of random values with about a third of the flags set, against the reference.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let n = 200_003;
+    let mut rng = Rng::new(12);
+    let flags: Vec<u32> = (0..n).map(|_| (rng.below(3) == 0) as u32 * rng.below(5) as u32).collect();
+    let values: Vec<u32> = (0..n).map(|_| rng.next_u64() as u32).collect();
+    let compact = Compact::new(gpu, n)?;
+    let (ft, vt) = (gpu.upload(&flags, &[n])?, gpu.upload(&values, &[n])?);
+    let want = reference::compact(&flags, Some(&values));
+    let (out, kept) = (gpu.zeros(&[n], DType::U32)?, gpu.zeros(&[1], DType::U32)?);
+    let passes = compact.kernels(gpu, &ft, Some(&vt), &out, &kept, Count::Host(n))?;
+    let out = out.view(0, &[want.len()])?;
+    let mut expect = want.clone();
+    expect.push(want.len() as u32);
+    run_check_u32(gpu, "compact [200003]", &passes.kernels(), &[&out, &kept], &expect)
+}

@@ -3,6 +3,7 @@
 
 pub mod compact;
 pub mod elementwise;
+pub mod radix_sort;
 pub mod scan;
 
 pub use scan::{Count, Passes};
@@ -13,7 +14,15 @@ use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
-    vec![compact::SHADER, compact::SHADER_PORTABLE, elementwise::SHADER, scan::SHADER, scan::SHADER_PORTABLE]
+    vec![
+        compact::SHADER,
+        compact::SHADER_PORTABLE,
+        elementwise::SHADER,
+        radix_sort::SHADER,
+        radix_sort::SHADER_PORTABLE,
+        scan::SHADER,
+        scan::SHADER_PORTABLE,
+    ]
 }
 
 /// One operator run once on random input against its CPU reference (`bevdilation devices`).
@@ -29,7 +38,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check, scan::self_check, compact::self_check]
+    vec![elementwise::self_check, scan::self_check, compact::self_check, radix_sort::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

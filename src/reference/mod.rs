@@ -5,6 +5,7 @@
 
 pub mod compact;
 pub mod elementwise;
+pub mod radix_sort;
 pub mod scan;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.

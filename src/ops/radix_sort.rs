@@ -1,0 +1,173 @@
+//! Stable LSD radix sort of u32 keys with u32 values (`shaders/radix_sort.wgsl`, scanning with
+//! `shaders/scan.wgsl`).
+//!
+//! Each pass is reduce-then-scan: per-tile digit histograms in `[digit][tile]` order, their exclusive
+//! scan (the global position of every tile's first key of every digit), then a scatter in which each
+//! workgroup ranks its keys stably. No workgroup waits for another. Only the low `key_bits` bits are
+//! sorted on (keys with equal low bits keep their input order); the keys themselves are moved whole.
+//!
+//! The element count is read by the shaders from a u32 ([`Count`]), so a sort of a GPU-produced number
+//! of elements needs no host sync; the ping-pong buffers are allocated once for the capacity.
+
+use super::scan::{check_distinct, check_len, check_u32, grid_for, pipeline, CountSource, Job, Scan};
+use super::scan::{WORKGROUP_SCAN, WORKGROUP_SCAN_SUBGROUP};
+use super::{run_check_u32, Check, Count, Passes};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::reference::{radix_sort as reference, Rng};
+
+const RADIX_WGSL: &str = include_str!("../../shaders/radix_sort.wgsl");
+pub const SHADER: Shader = Shader { name: "radix_sort", parts: &[WORKGROUP_SCAN_SUBGROUP, RADIX_WGSL] };
+pub const SHADER_PORTABLE: Shader = Shader { name: "radix_sort.portable", parts: &[WORKGROUP_SCAN, RADIX_WGSL] };
+
+const WG: u32 = 256;
+/// Keys per tile of the 4-bit and the 8-bit kernels.
+const TILE4: usize = 4096;
+const TILE8: usize = 2048;
+
+/// The digit width used by [`RadixSort::new`]: the faster on lavapipe (see `benches/radix_sort.rs`).
+pub const DEFAULT_DIGIT_BITS: u32 = 4;
+
+/// A prepared radix sort of up to `capacity` (key, value) pairs on the low `key_bits` bits of the keys.
+#[derive(Debug)]
+pub struct RadixSort {
+    capacity: usize,
+    key_bits: u32,
+    digit_bits: u32,
+    alt_keys: Tensor,
+    alt_vals: Tensor,
+    hist: Tensor,
+    offsets: Tensor,
+    scan: Scan,
+}
+
+impl RadixSort {
+    /// A sort on the low `key_bits` (1..=32) bits with [`DEFAULT_DIGIT_BITS`] bits per pass.
+    pub fn new(gpu: &Gpu, capacity: usize, key_bits: u32) -> Result<RadixSort> {
+        RadixSort::with_digit_bits(gpu, capacity, key_bits, DEFAULT_DIGIT_BITS)
+    }
+
+    /// A sort with `digit_bits` (4 or 8) bits per pass; a last pass of 4 bits or fewer uses the 4-bit kernels.
+    pub fn with_digit_bits(gpu: &Gpu, capacity: usize, key_bits: u32, digit_bits: u32) -> Result<RadixSort> {
+        const OP: &str = "radix_sort";
+        if !(1..=32).contains(&key_bits) {
+            return shape_err(OP, format!("key_bits must be 1..=32, got {key_bits}"));
+        }
+        if digit_bits != 4 && digit_bits != 8 {
+            return shape_err(OP, format!("digit_bits must be 4 or 8, got {digit_bits}"));
+        }
+        if capacity > u32::MAX as usize / 2 {
+            return shape_err(OP, format!("capacity {capacity} is too large for u32 indices"));
+        }
+        let n = capacity.max(1);
+        // The larger histogram of the two kernel families: 16 digits per 4096 keys or 256 per 2048.
+        let hist_len = (n.div_ceil(TILE4) * 16).max(if digit_bits == 8 { n.div_ceil(TILE8) * 256 } else { 0 });
+        Ok(RadixSort {
+            capacity,
+            key_bits,
+            digit_bits,
+            alt_keys: gpu.zeros(&[n], DType::U32)?,
+            alt_vals: gpu.zeros(&[n], DType::U32)?,
+            hist: gpu.zeros(&[hist_len], DType::U32)?,
+            offsets: gpu.zeros(&[hist_len], DType::U32)?,
+            scan: Scan::new(gpu, hist_len)?,
+        })
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// The digit width of each pass, low bits first.
+    pub fn pass_bits(&self) -> Vec<u32> {
+        let mut out = Vec::new();
+        let mut done = 0;
+        while done < self.key_bits {
+            let b = self.digit_bits.min(self.key_bits - done);
+            out.push(b);
+            done += b;
+        }
+        out
+    }
+
+    /// Sorts `keys[0..n]` and `values[0..n]` in place by `keys & (2^key_bits - 1)`, stably (equal keys keep
+    /// their order, which the values show). `n = 0` does nothing. Both are u32 tensors of at least `n`
+    /// (for [`Count::Device`]: `capacity`) elements in different buffers. After an odd number of passes
+    /// a final copy brings the result back from the internal buffers.
+    pub fn kernels(&self, gpu: &Gpu, keys: &Tensor, values: &Tensor, count: Count) -> Result<Passes> {
+        const OP: &str = "radix_sort";
+        let count = CountSource::new(gpu, OP, count, self.capacity)?;
+        check_u32(OP, &[("keys", keys), ("values", values)])?;
+        let n = count.bound(self.capacity);
+        check_len(OP, &[("keys", keys), ("values", values)], n)?;
+        check_distinct(OP, &[("keys", keys), ("values", values)])?;
+        let shaders = (&SHADER, &SHADER_PORTABLE);
+        let c = &count.tensor;
+        let (cap, count_off) = (self.capacity as u32, c.offset() as u32);
+        let bufs = [(keys, values), (&self.alt_keys, &self.alt_vals)];
+        let mut list: Vec<Kernel> = Vec::new();
+        let mut shift = 0;
+        let pass_bits = self.pass_bits();
+        for (pass, &bits) in pass_bits.iter().enumerate() {
+            let ((sk, sv), (dk, dv)) = (bufs[pass % 2], bufs[1 - pass % 2]);
+            let wide = bits > 4;
+            let (tile, radix, hist, scatter) =
+                if wide { (TILE8, 256, "hist8", "scatter8") } else { (TILE4, 16, "hist4", "scatter4") };
+            let mask = if bits == 32 { u32::MAX } else { (1u32 << bits) - 1 };
+            let p = [
+                count_off,
+                cap,
+                shift,
+                mask,
+                sk.offset() as u32,
+                sv.offset() as u32,
+                dk.offset() as u32,
+                dv.offset() as u32,
+            ];
+            let grid = grid_for(gpu, n, tile)?;
+            let label = format!("radix_sort.{pass}");
+            let pl = pipeline(gpu, shaders, WG, hist, &[])?;
+            list.push(gpu.kernel(format!("{label}.{hist}"), pl, &p, &[c, sk, &self.hist], grid.clone())?);
+            let job = Job {
+                count: &count,
+                count_cap: self.capacity,
+                n_div: tile,
+                n_mul: radix,
+                src: &self.hist,
+                dst: &self.offsets,
+                total: None,
+                flags: false,
+            };
+            list.extend(self.scan.build(gpu, &job)?);
+            let pl = pipeline(gpu, shaders, WG, scatter, &[])?;
+            let mut tensors = vec![c, sk, &self.offsets, sv, dk, dv];
+            if wide {
+                tensors.push(&self.hist);
+            }
+            list.push(gpu.kernel(format!("{label}.{scatter}"), pl, &p, &tensors, grid)?);
+            shift += bits;
+        }
+        if pass_bits.len() % 2 == 1 {
+            let ((sk, sv), (dk, dv)) = (bufs[1], bufs[0]);
+            let p =
+                [count_off, cap, 0, 0, sk.offset() as u32, sv.offset() as u32, dk.offset() as u32, dv.offset() as u32];
+            let pl = pipeline(gpu, shaders, WG, "copy", &[])?;
+            list.push(gpu.kernel("radix_sort.copy", pl, &p, &[c, sk, sv, dk, dv], grid_for(gpu, n, TILE4)?)?);
+        }
+        Ok(Passes::new(list, vec![count.tensor]))
+    }
+}
+
+/// 100k random pairs sorted on all 32 bits, against a stable CPU sort.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let n = 100_003;
+    let mut rng = Rng::new(13);
+    let keys: Vec<u32> = (0..n).map(|_| rng.next_u64() as u32).collect();
+    let values: Vec<u32> = (0..n as u32).collect();
+    let sort = RadixSort::new(gpu, n, 32)?;
+    let (kt, vt) = (gpu.upload(&keys, &[n])?, gpu.upload(&values, &[n])?);
+    let passes = sort.kernels(gpu, &kt, &vt, Count::Host(n))?;
+    let (mut want, want_vals) = reference::sort_pairs(&keys, &values, 32);
+    want.extend(want_vals);
+    run_check_u32(gpu, "radix_sort [100003] 32 bits", &passes.kernels(), &[&kt, &vt], &want)
+}

@@ -78,9 +78,11 @@ impl Compact {
         let mut list = self.scan.build(gpu, &job)?;
         let offsets = self.scan.block_offsets();
         let vals = values.unwrap_or(flags);
-        let pl = pipeline(gpu, (&SHADER, &SHADER_PORTABLE), 256, "compact_down", &[])?;
+        let aligned = job.aligned() && vals.offset() % 4 == 0;
+        let pl =
+            pipeline(gpu, (&SHADER, &SHADER_PORTABLE), 256, "compact_down", &[("ALIGNED", aligned as u32 as f64)])?;
         let p = job.params(0, flags, out, offsets, values);
-        let tensors = [&count.tensor, flags, out, offsets, vals];
+        let tensors = [&count.tensor, flags, flags, out, offsets, vals, vals];
         list.push(gpu.kernel("compact.down0", pl, &p, &tensors, grid_for(gpu, n, BLOCK)?)?);
         Ok(Passes::new(list, vec![count.tensor]))
     }

@@ -102,6 +102,8 @@ impl RadixSort {
         check_len(OP, &[("keys", keys), ("values", values)], n)?;
         check_distinct(OP, &[("keys", keys), ("values", values)])?;
         let shaders = (&SHADER, &SHADER_PORTABLE);
+        // The internal buffers start at 0: the caller's offsets decide whether vec4 views can be used.
+        let aligned = [("ALIGNED", (keys.offset() % 4 == 0 && values.offset() % 4 == 0) as u32 as f64)];
         let c = &count.tensor;
         let (cap, count_off) = (self.capacity as u32, c.offset() as u32);
         let bufs = [(keys, values), (&self.alt_keys, &self.alt_vals)];
@@ -126,8 +128,8 @@ impl RadixSort {
             ];
             let grid = grid_for(gpu, n, tile)?;
             let label = format!("radix_sort.{pass}");
-            let pl = pipeline(gpu, shaders, WG, hist, &[])?;
-            list.push(gpu.kernel(format!("{label}.{hist}"), pl, &p, &[c, sk, &self.hist], grid.clone())?);
+            let pl = pipeline(gpu, shaders, WG, hist, &aligned)?;
+            list.push(gpu.kernel(format!("{label}.{hist}"), pl, &p, &[c, sk, sk, &self.hist], grid.clone())?);
             let job = Job {
                 count: &count,
                 count_cap: self.capacity,
@@ -139,20 +141,25 @@ impl RadixSort {
                 flags: false,
             };
             list.extend(self.scan.build(gpu, &job)?);
-            let pl = pipeline(gpu, shaders, WG, scatter, &[])?;
-            let mut tensors = vec![c, sk, &self.offsets, sv, dk, dv];
-            if wide {
-                tensors.push(&self.hist);
-            }
+            let pl = pipeline(gpu, shaders, WG, scatter, &aligned)?;
+            let tensors = [c, sk, sk, &self.offsets, sv, sv, dk, dv];
             list.push(gpu.kernel(format!("{label}.{scatter}"), pl, &p, &tensors, grid)?);
             shift += bits;
         }
         if pass_bits.len() % 2 == 1 {
-            let ((sk, sv), (dk, dv)) = (bufs[1], bufs[0]);
-            let p =
-                [count_off, cap, 0, 0, sk.offset() as u32, sv.offset() as u32, dk.offset() as u32, dv.offset() as u32];
-            let pl = pipeline(gpu, shaders, WG, "copy", &[])?;
-            list.push(gpu.kernel("radix_sort.copy", pl, &p, &[c, sk, sv, dk, dv], grid_for(gpu, n, TILE4)?)?);
+            // The result is in the internal buffers: copy keys, then values, back.
+            let pl = pipeline(gpu, shaders, WG, "copy", &aligned)?;
+            for (name, src, dst) in [("keys", &self.alt_keys, keys), ("values", &self.alt_vals, values)] {
+                let p = [count_off, cap, 0, 0, src.offset() as u32, 0, dst.offset() as u32, 0];
+                let grid = grid_for(gpu, n, TILE4)?;
+                list.push(gpu.kernel(
+                    format!("radix_sort.copy.{name}"),
+                    pl.clone(),
+                    &p,
+                    &[c, src, src, dst, dst],
+                    grid,
+                )?);
+            }
         }
         Ok(Passes::new(list, vec![count.tensor]))
     }

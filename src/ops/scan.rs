@@ -144,6 +144,11 @@ pub(crate) struct Job<'a> {
 }
 
 impl Job<'_> {
+    /// Whether the caller's tensors start on 4-element boundaries (the shaders then move vec4s).
+    pub fn aligned(&self) -> bool {
+        [self.src, self.dst].iter().all(|t| t.offset() % 4 == 0)
+    }
+
     /// The largest length the kernels may see.
     fn max_len(&self) -> usize {
         self.count.bound(self.count_cap).div_ceil(self.n_div) * self.n_mul
@@ -247,24 +252,28 @@ impl Scan {
         let out = |k: usize| if k == 0 { job.dst } else { &self.levels[k - 1].1 };
         let grid = |k: usize| grid_for(gpu, max_len.div_ceil(BLOCK.pow(k as u32)), BLOCK);
         let count = &job.count.tensor;
+        let aligned = ("ALIGNED", job.aligned() as u32 as f64);
         let mut list = Vec::new();
         for k in 0..n_levels - 1 {
-            let pl = pipeline(gpu, shaders, WG, "reduce", &[("FLAGS", (job.flags && k == 0) as u32 as f64)])?;
+            let flags = ("FLAGS", (job.flags && k == 0) as u32 as f64);
+            let pl = pipeline(gpu, shaders, WG, "reduce", &[flags, aligned])?;
             let sums = &self.levels[k].0;
             let p = job.params(k, data(k), sums, sums, None);
-            list.push(gpu.kernel(format!("scan.reduce{k}"), pl, &p, &[count, data(k), sums], grid(k)?)?);
+            list.push(gpu.kernel(format!("scan.reduce{k}"), pl, &p, &[count, data(k), data(k), sums], grid(k)?)?);
         }
         let top = n_levels - 1;
         let total = job.total.unwrap_or(&self.scratch_total);
-        let pl = pipeline(gpu, shaders, WG, "top", &[])?;
+        let pl = pipeline(gpu, shaders, WG, "top", &[aligned])?;
         let p = job.params(top, data(top), out(top), total, None);
-        list.push(gpu.kernel(format!("scan.top{top}"), pl, &p, &[count, data(top), out(top), total], gpu.grid(1)?)?);
+        let tensors = [count, data(top), data(top), out(top), out(top), total];
+        list.push(gpu.kernel(format!("scan.top{top}"), pl, &p, &tensors, gpu.grid(1)?)?);
         let last = if job.flags { 1 } else { 0 };
         for k in (last..n_levels - 1).rev() {
             let offsets = &self.levels[k].1;
-            let pl = pipeline(gpu, shaders, WG, "down", &[])?;
+            let pl = pipeline(gpu, shaders, WG, "down", &[aligned])?;
             let p = job.params(k, data(k), out(k), offsets, None);
-            list.push(gpu.kernel(format!("scan.down{k}"), pl, &p, &[count, data(k), out(k), offsets], grid(k)?)?);
+            let tensors = [count, data(k), data(k), out(k), out(k), offsets];
+            list.push(gpu.kernel(format!("scan.down{k}"), pl, &p, &tensors, grid(k)?)?);
         }
         Ok(list)
     }

@@ -3,6 +3,7 @@
 
 pub mod compact;
 pub mod elementwise;
+pub mod hash_table;
 pub mod radix_sort;
 pub mod scan;
 
@@ -18,6 +19,7 @@ pub fn shaders() -> Vec<Shader> {
         compact::SHADER,
         compact::SHADER_PORTABLE,
         elementwise::SHADER,
+        hash_table::SHADER,
         radix_sort::SHADER,
         radix_sort::SHADER_PORTABLE,
         scan::SHADER,
@@ -38,7 +40,7 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check, scan::self_check, compact::self_check, radix_sort::self_check]
+    vec![elementwise::self_check, scan::self_check, compact::self_check, radix_sort::self_check, hash_table::self_check]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

@@ -25,6 +25,9 @@ const WG: u32 = 256;
 const TILE4: usize = 4096;
 const TILE8: usize = 2048;
 
+/// Workgroup memory of scatter8 with the portable prelude (the larger of the two).
+const WG_MEM8: u64 = 16384 + 1024 + 5120;
+
 /// The digit width used by [`RadixSort::new`]: the faster on lavapipe (see `benches/radix_sort.rs`).
 pub const DEFAULT_DIGIT_BITS: u32 = 4;
 
@@ -55,6 +58,16 @@ impl RadixSort {
         }
         if digit_bits != 4 && digit_bits != 8 {
             return shape_err(OP, format!("digit_bits must be 4 or 8, got {digit_bits}"));
+        }
+        // scatter8 keeps a tile of (key, value) pairs (16 KiB) and its tables in workgroup memory.
+        let wg_mem = gpu.limits().max_compute_workgroup_storage_size as u64;
+        if digit_bits == 8 && wg_mem < WG_MEM8 {
+            return Err(crate::Error::Limit {
+                op: OP,
+                msg: format!("8-bit digits need {WG_MEM8} bytes of workgroup memory"),
+                name: "max_compute_workgroup_storage_size (use 4-bit digits)",
+                limit: wg_mem,
+            });
         }
         if capacity > u32::MAX as usize / 2 {
             return shape_err(OP, format!("capacity {capacity} is too large for u32 indices"));

@@ -5,6 +5,7 @@
 
 pub mod compact;
 pub mod elementwise;
+pub mod hash_table;
 pub mod radix_sort;
 pub mod scan;
 

@@ -74,6 +74,11 @@ impl Tensor {
     pub fn buffer(&self) -> &wgpu::Buffer {
         &self.buffer
     }
+    /// The shared handle of the buffer, e.g. for [`super::Grid::Indirect`] dispatches whose workgroup
+    /// counts a kernel wrote into this tensor.
+    pub fn shared_buffer(&self) -> &Arc<wgpu::Buffer> {
+        &self.buffer
+    }
     /// Bytes this tensor covers.
     pub fn byte_len(&self) -> u64 {
         (self.numel() * self.dtype.size()) as u64

@@ -174,3 +174,37 @@ fn down(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     store4(base + 8u, off + e2, len);
     store4(base + 12u, off + e3, len);
 }
+
+// dispatch_args: indirect dispatch arguments computed from the count, for kernels whose count is
+// produced on the GPU. Entry j (n_div, n_mul, per_wg) gets w = ceil(ceil(min(count, cap) / n_div) *
+// n_mul / per_wg) workgroups as args[4j..4j+3] = (x, y, 1, 0), split over y past max_dim like
+// Gpu::grid (the kernels skip the surplus of x * y over w).
+struct ArgsParams {
+    count_off: u32,
+    cap: u32,
+    n_entries: u32,
+    max_dim: u32,
+    entries: array<vec4<u32>, 32>,
+}
+
+@group(0) @binding(0) var<uniform> ap: ArgsParams;
+@group(0) @binding(2) var<storage, read_write> args: array<u32>;
+
+@compute @workgroup_size(32)
+fn dispatch_args(@builtin(local_invocation_index) j: u32) {
+    if (j >= ap.n_entries) {
+        return;
+    }
+    let e = ap.entries[j];
+    let w = ceil_div(ceil_div(min(count[ap.count_off], ap.cap), e.x) * e.y, e.z);
+    var x = w;
+    var y = 1u;
+    if (w > ap.max_dim) {
+        y = ceil_div(w, ap.max_dim);
+        x = ceil_div(w, y);
+    }
+    args[4u * j] = x;
+    args[4u * j + 1u] = y;
+    args[4u * j + 2u] = 1u;
+    args[4u * j + 3u] = 0u;
+}

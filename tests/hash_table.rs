@@ -181,3 +181,38 @@ fn bad_arguments_are_errors() {
     assert!(err(table.lookup(gpu, &k, &f, Count::Host(5))).contains("u32"));
     assert!(err(table.lookup(gpu, &k, &v, Count::Host(11))).contains("capacity"));
 }
+
+#[test]
+fn indirect_grid_beyond_65535_workgroups() {
+    // A device count of 65535 * 256 + 300 lookups needs 65537 workgroups: the dispatch arguments
+    // written on the GPU split the grid over y, and the surplus workgroups must write nothing.
+    let gpu = gpu();
+    let table = HashTable::new(gpu, 3).unwrap();
+    let kt = gpu.upload(&[10u32, 20, 30], &[3]).unwrap();
+    let vt = gpu.upload(&[1u32, 2, 3], &[3]).unwrap();
+    let n = 65535 * 256 + 300;
+    let queries: Vec<u32> = (0..n as u32).map(|i| (i % 40) * 5).collect();
+    let qt = gpu.zeros(&[n + 100], DType::U32).unwrap();
+    gpu.write(&qt.view(0, &[n]).unwrap(), &queries).unwrap();
+    let out = gpu.zeros(&[n + 100], DType::U32).unwrap();
+    let count = gpu.upload(&[n as u32], &[1]).unwrap();
+    let clear = table.clear(gpu).unwrap();
+    let insert = table.insert(gpu, &kt, &vt, Count::Host(3)).unwrap();
+    let lookup = table.lookup(gpu, &qt, &out, Count::Device(&count)).unwrap();
+    assert!(matches!(lookup.list.last().unwrap().grid(), bevdilation::gpu::Grid::Indirect { .. }));
+    let mut kernels = vec![&clear];
+    kernels.extend(insert.kernels());
+    kernels.extend(lookup.kernels());
+    gpu.run(&kernels).unwrap();
+    let got: Vec<u32> = gpu.download(&out).unwrap();
+    for (i, (&g, &q)) in got.iter().zip(&queries).enumerate() {
+        let want = match q {
+            10 => 1,
+            20 => 2,
+            30 => 3,
+            _ => EMPTY,
+        };
+        assert_eq!(g, want, "query {i} ({q})");
+    }
+    assert!(got[n..].iter().all(|&v| v == 0), "wrote past the count");
+}

@@ -140,20 +140,26 @@ fn count_read_from_the_gpu() {
 
 #[test]
 fn windows_of_larger_buffers() {
+    // Offsets that are not multiples of 4 take the element-by-element path, the others the vec4 views.
     let gpu = gpu();
     let keys = random_keys(7000, 1 << 32, 40);
-    let kt = gpu.upload(&keys, &[7000]).unwrap();
-    let vt = gpu.upload(&(0..7000u32).collect::<Vec<_>>(), &[7000]).unwrap();
-    let sort = RadixSort::with_digit_bits(gpu, 5000, 20, 8).unwrap();
-    let (k, v) = (kt.view(5, &[5000]).unwrap(), vt.view(1000, &[5000]).unwrap());
-    gpu.run(&sort.kernels(gpu, &k, &v, Count::Host(5000)).unwrap().kernels()).unwrap();
-    let (want_k, want_v) = reference::sort_pairs(&keys[5..5005], &(1000..6000u32).collect::<Vec<_>>(), 20);
-    let (got_k, got_v): (Vec<u32>, Vec<u32>) = (gpu.download(&kt).unwrap(), gpu.download(&vt).unwrap());
-    assert_eq!(&got_k[5..5005], &want_k[..]);
-    assert_eq!(&got_v[1000..6000], &want_v[..]);
-    assert_eq!(&got_k[..5], &keys[..5]);
-    assert_eq!(&got_k[5005..], &keys[5005..]);
-    assert_eq!(&got_v[..1000], &(0..1000u32).collect::<Vec<_>>()[..]);
+    let positions: Vec<u32> = (0..7000).collect();
+    for (koff, voff, digit_bits) in [(5, 1000, 8), (8, 1000, 4), (4, 12, 8)] {
+        let kt = gpu.upload(&keys, &[7000]).unwrap();
+        let vt = gpu.upload(&positions, &[7000]).unwrap();
+        let sort = RadixSort::with_digit_bits(gpu, 5000, 20, digit_bits).unwrap();
+        let (k, v) = (kt.view(koff, &[5000]).unwrap(), vt.view(voff, &[5000]).unwrap());
+        gpu.run(&sort.kernels(gpu, &k, &v, Count::Host(4999)).unwrap().kernels()).unwrap();
+        let (want_k, want_v) = reference::sort_pairs(&keys[koff..koff + 4999], &positions[voff..voff + 4999], 20);
+        let (got_k, got_v): (Vec<u32>, Vec<u32>) = (gpu.download(&kt).unwrap(), gpu.download(&vt).unwrap());
+        let what = format!("offsets {koff}, {voff}");
+        assert_eq!(&got_k[koff..koff + 4999], &want_k[..], "{what}");
+        assert_eq!(&got_v[voff..voff + 4999], &want_v[..], "{what}");
+        assert_eq!(&got_k[..koff], &keys[..koff], "{what}");
+        assert_eq!(&got_k[koff + 4999..], &keys[koff + 4999..], "{what}");
+        assert_eq!(&got_v[..voff], &positions[..voff], "{what}");
+        assert_eq!(&got_v[voff + 4999..], &positions[voff + 4999..], "{what}");
+    }
 }
 
 #[test]

@@ -97,20 +97,23 @@ fn count_read_from_the_gpu() {
 
 #[test]
 fn windows_of_larger_buffers() {
+    // Offsets that are not multiples of 4 take the element-by-element path, the others the vec4 views.
     let gpu = gpu();
     let x = random(6000, 100, 50);
-    let xt = gpu.upload(&x, &[6000]).unwrap();
-    let out = gpu.zeros(&[6000], DType::U32).unwrap();
-    let totals = gpu.zeros(&[3], DType::U32).unwrap();
-    let scan = Scan::new(gpu, 5000).unwrap();
-    let (src, dst) = (xt.view(3, &[5000]).unwrap(), out.view(7, &[5000]).unwrap());
-    let total = totals.view(1, &[1]).unwrap();
-    gpu.run(&scan.kernels(gpu, &src, &dst, &total, Count::Host(4999)).unwrap().kernels()).unwrap();
-    let (want, sum) = reference::exclusive_scan(&x[3..3 + 4999]);
-    let got: Vec<u32> = gpu.download(&out).unwrap();
-    assert_eq!(&got[7..7 + 4999], &want[..]);
-    assert!(got[..7].iter().chain(&got[7 + 4999..]).all(|&v| v == 0), "wrote outside the window");
-    assert_eq!(gpu.download::<u32>(&totals).unwrap(), vec![0, sum, 0]);
+    for (src_off, dst_off) in [(3, 7), (4, 8), (0, 5)] {
+        let xt = gpu.upload(&x, &[6000]).unwrap();
+        let out = gpu.zeros(&[6000], DType::U32).unwrap();
+        let totals = gpu.zeros(&[3], DType::U32).unwrap();
+        let scan = Scan::new(gpu, 5000).unwrap();
+        let (src, dst) = (xt.view(src_off, &[5000]).unwrap(), out.view(dst_off, &[5000]).unwrap());
+        let total = totals.view(1, &[1]).unwrap();
+        gpu.run(&scan.kernels(gpu, &src, &dst, &total, Count::Host(4999)).unwrap().kernels()).unwrap();
+        let (want, sum) = reference::exclusive_scan(&x[src_off..src_off + 4999]);
+        let got: Vec<u32> = gpu.download(&out).unwrap();
+        assert_eq!(&got[dst_off..dst_off + 4999], &want[..], "offsets {src_off}, {dst_off}");
+        assert!(got[..dst_off].iter().chain(&got[dst_off + 4999..]).all(|&v| v == 0), "wrote outside the window");
+        assert_eq!(gpu.download::<u32>(&totals).unwrap(), vec![0, sum, 0]);
+    }
 }
 
 #[test]

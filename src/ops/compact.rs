@@ -5,8 +5,8 @@
 //! Kernels: the scan's level-0 reduce counting nonzero flags per block, the scan of those counts
 //! (whose total is the kept count), then a down-sweep that writes each kept element to its rank.
 
+use super::scan::WORKGROUP_SCAN_SUBGROUP;
 use super::scan::{check_distinct, check_len, check_u32, pipeline, CountSource, Job, Scan, BLOCK, WORKGROUP_SCAN};
-use super::scan::{grid_for, WORKGROUP_SCAN_SUBGROUP};
 use super::{run_check_u32, Check, Count, Passes};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Shader, Tensor};
@@ -55,7 +55,7 @@ impl Compact {
         if out.dtype() != out_dtype || out_dtype.size() != 4 {
             return shape_err(OP, format!("out is {:?}; the values (or indices) are {out_dtype:?}", out.dtype()));
         }
-        let n = count.bound(cap);
+        let n = count.bound();
         check_len(OP, &[("flags", flags), ("out", out)], n)?;
         if let Some(v) = values {
             check_len(OP, &[("values", v)], n)?;
@@ -65,16 +65,7 @@ impl Compact {
         if kept.numel() == 0 {
             return shape_err(OP, "kept must hold one element");
         }
-        let job = Job {
-            count: &count,
-            count_cap: cap,
-            n_div: 1,
-            n_mul: 1,
-            src: flags,
-            dst: out,
-            total: Some(kept),
-            flags: true,
-        };
+        let job = Job { count: &count, n_div: 1, n_mul: 1, src: flags, dst: out, total: Some(kept), flags: true };
         let mut list = self.scan.build(gpu, &job)?;
         let offsets = self.scan.block_offsets();
         let vals = values.unwrap_or(flags);
@@ -83,8 +74,8 @@ impl Compact {
             pipeline(gpu, (&SHADER, &SHADER_PORTABLE), 256, "compact_down", &[("ALIGNED", aligned as u32 as f64)])?;
         let p = job.params(0, flags, out, offsets, values);
         let tensors = [&count.tensor, flags, flags, out, offsets, vals, vals];
-        list.push(gpu.kernel("compact.down0", pl, &p, &tensors, grid_for(gpu, n, BLOCK)?)?);
-        Ok(Passes::new(list, vec![count.tensor]))
+        list.push(gpu.kernel("compact.down0", pl, &p, &tensors, count.grid(gpu, 1, 1, BLOCK)?)?);
+        count.finish(gpu, list)
     }
 }
 

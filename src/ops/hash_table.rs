@@ -93,15 +93,15 @@ impl HashTable {
         const OP: &str = "hash_table.insert";
         let count = CountSource::new(gpu, OP, count, self.max_elements)?;
         check_u32(OP, &[("keys", keys), ("values", values)])?;
-        let n = count.bound(self.max_elements);
+        let n = count.bound();
         check_len(OP, &[("keys", keys), ("values", values)], n)?;
         check_distinct(OP, &[("keys", keys), ("status", &self.status), ("table", &self.keys)])?;
         check_distinct(OP, &[("values", values), ("status", &self.status), ("table", &self.values)])?;
         let pl = gpu.pipeline(&SHADER, "insert", &[])?;
         let p = self.params(&count, self.max_elements, keys.offset(), values.offset(), 0);
         let tensors = [&self.keys, &self.values, &count.tensor, keys, values, &self.status];
-        let k = gpu.kernel(OP, pl, &p, &tensors, gpu.grid(n.div_ceil(256) as u64)?)?;
-        Ok(Passes::new(vec![k], vec![count.tensor]))
+        let k = gpu.kernel(OP, pl, &p, &tensors, count.grid(gpu, 1, 1, 256)?)?;
+        count.finish(gpu, vec![k])
     }
 
     /// `out[i]` = the value stored for `queries[i]`, or [`EMPTY`] when absent, for `i < n`. `n = 0`
@@ -112,14 +112,14 @@ impl HashTable {
         let cap = queries.numel();
         let count = CountSource::new(gpu, OP, count, cap)?;
         check_u32(OP, &[("queries", queries), ("out", out)])?;
-        let n = count.bound(cap);
+        let n = count.bound();
         check_len(OP, &[("out", out)], n)?;
         check_distinct(OP, &[("queries", queries), ("out", out), ("table", &self.keys), ("values", &self.values)])?;
         let pl = gpu.pipeline(&SHADER, "lookup", &[])?;
         let p = self.params(&count, cap, queries.offset(), 0, out.offset());
         let tensors = [&self.keys, &self.values, &count.tensor, queries, out];
-        let k = gpu.kernel(OP, pl, &p, &tensors, gpu.grid(n.div_ceil(256) as u64)?)?;
-        Ok(Passes::new(vec![k], vec![count.tensor]))
+        let k = gpu.kernel(OP, pl, &p, &tensors, count.grid(gpu, 1, 1, 256)?)?;
+        count.finish(gpu, vec![k])
     }
 }
 

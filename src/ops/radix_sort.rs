@@ -9,7 +9,7 @@
 //! The element count is read by the shaders from a u32 ([`Count`]), so a sort of a GPU-produced number
 //! of elements needs no host sync; the ping-pong buffers are allocated once for the capacity.
 
-use super::scan::{check_distinct, check_len, check_u32, grid_for, pipeline, CountSource, Job, Scan};
+use super::scan::{check_distinct, check_len, check_u32, pipeline, CountSource, Job, Scan};
 use super::scan::{WORKGROUP_SCAN, WORKGROUP_SCAN_SUBGROUP};
 use super::{run_check_u32, Check, Count, Passes};
 use crate::error::{shape_err, Result};
@@ -111,7 +111,7 @@ impl RadixSort {
         const OP: &str = "radix_sort";
         let count = CountSource::new(gpu, OP, count, self.capacity)?;
         check_u32(OP, &[("keys", keys), ("values", values)])?;
-        let n = count.bound(self.capacity);
+        let n = count.bound();
         check_len(OP, &[("keys", keys), ("values", values)], n)?;
         check_distinct(OP, &[("keys", keys), ("values", values)])?;
         let shaders = (&SHADER, &SHADER_PORTABLE);
@@ -139,13 +139,12 @@ impl RadixSort {
                 dk.offset() as u32,
                 dv.offset() as u32,
             ];
-            let grid = grid_for(gpu, n, tile)?;
+            let grid = count.grid(gpu, 1, 1, tile)?;
             let label = format!("radix_sort.{pass}");
             let pl = pipeline(gpu, shaders, WG, hist, &aligned)?;
             list.push(gpu.kernel(format!("{label}.{hist}"), pl, &p, &[c, sk, sk, &self.hist], grid.clone())?);
             let job = Job {
                 count: &count,
-                count_cap: self.capacity,
                 n_div: tile,
                 n_mul: radix,
                 src: &self.hist,
@@ -164,7 +163,7 @@ impl RadixSort {
             let pl = pipeline(gpu, shaders, WG, "copy", &aligned)?;
             for (name, src, dst) in [("keys", &self.alt_keys, keys), ("values", &self.alt_vals, values)] {
                 let p = [count_off, cap, 0, 0, src.offset() as u32, 0, dst.offset() as u32, 0];
-                let grid = grid_for(gpu, n, TILE4)?;
+                let grid = count.grid(gpu, 1, 1, TILE4)?;
                 list.push(gpu.kernel(
                     format!("radix_sort.copy.{name}"),
                     pl.clone(),
@@ -174,7 +173,7 @@ impl RadixSort {
                 )?);
             }
         }
-        Ok(Passes::new(list, vec![count.tensor]))
+        count.finish(gpu, list)
     }
 }
 

@@ -3,8 +3,10 @@
 //!
 //! No workgroup waits for another, so it runs on devices without forward-progress guarantees
 //! (lavapipe). The element count is read by the shaders from a u32 in a GPU buffer ([`Count`]), so a
-//! count produced on the GPU needs no host round trip: the grids are then sized for the capacity and
-//! surplus workgroups return at once. Sums wrap modulo 2^32.
+//! count produced on the GPU needs no host round trip: a first kernel then writes the workgroup counts
+//! of every later dispatch from it, and those dispatch indirectly. Sums wrap modulo 2^32.
+
+use std::cell::RefCell;
 
 use super::{run_check_u32, Check};
 use crate::error::{shape_err, Result};
@@ -31,16 +33,27 @@ pub enum Count<'a> {
     /// Known on the host when the kernels are prepared; the grids are sized for exactly this many.
     Host(usize),
     /// Read when the kernels run from the first element of this u32 tensor (e.g. a counter an earlier
-    /// kernel wrote, with no host sync). Values above the prepared capacity are clamped to it.
+    /// kernel wrote, with no host sync); the grids are then indirect, their sizes written on the GPU
+    /// by a first `dispatch_args` kernel. Values above the prepared capacity are clamped to it.
     Device(&'a Tensor),
 }
 
-/// A [`Count`] as the shaders see it: a u32 in a GPU buffer, and the host value when known.
-#[derive(Clone, Debug)]
+/// A [`Count`] as the shaders see it: a u32 in a GPU buffer, the host value when known, and the
+/// capacity the shaders clamp it to. For device counts, the grids are indirect: [`CountSource::grid`]
+/// collects the workgroup counts the kernels need and [`CountSource::finish`] puts a first kernel in
+/// front that computes them from the count on the GPU (no host sync, no idle workgroups).
+#[derive(Debug)]
 pub(crate) struct CountSource {
     pub tensor: Tensor,
     pub host: Option<usize>,
+    pub cap: usize,
+    /// Device counts: the dispatch arguments' buffer (4 u32 per entry) and the entries
+    /// `(n_div, n_mul, per_wg)`: `ceil(ceil(min(count, cap) / n_div) * n_mul / per_wg)` workgroups.
+    indirect: Option<(Tensor, RefCell<Vec<[u32; 3]>>)>,
 }
+
+/// Distinct indirect grids one set of passes may use (the `dispatch_args` uniform holds this many).
+const MAX_ARGS: usize = 32;
 
 impl CountSource {
     pub fn new(gpu: &Gpu, op: &'static str, count: Count, capacity: usize) -> Result<CountSource> {
@@ -49,7 +62,7 @@ impl CountSource {
                 if n > capacity {
                     return shape_err(op, format!("count {n} exceeds the prepared capacity {capacity}"));
                 }
-                Ok(CountSource { tensor: gpu.upload(&[n as u32], &[1])?, host: Some(n) })
+                Ok(CountSource { tensor: gpu.upload(&[n as u32], &[1])?, host: Some(n), cap: capacity, indirect: None })
             }
             Count::Device(t) => {
                 if t.dtype() != DType::U32 || t.numel() == 0 {
@@ -62,13 +75,60 @@ impl CountSource {
                         ),
                     );
                 }
-                Ok(CountSource { tensor: t.clone(), host: None })
+                let args = gpu.zeros(&[4 * MAX_ARGS], DType::U32)?;
+                Ok(CountSource {
+                    tensor: t.clone(),
+                    host: None,
+                    cap: capacity,
+                    indirect: Some((args, RefCell::default())),
+                })
             }
         }
     }
-    /// The largest count the kernels may see: the host value, else `capacity`.
-    pub fn bound(&self, capacity: usize) -> usize {
-        self.host.unwrap_or(capacity)
+
+    /// The largest count the kernels may see: the host value, else the capacity.
+    pub fn bound(&self) -> usize {
+        self.host.unwrap_or(self.cap)
+    }
+
+    /// The grid of `ceil(ceil(count / n_div) * n_mul / per_wg)` workgroups.
+    pub fn grid(&self, gpu: &Gpu, n_div: usize, n_mul: usize, per_wg: usize) -> Result<Grid> {
+        match (&self.indirect, self.host) {
+            (Some((args, entries)), _) => {
+                let e = [n_div as u32, n_mul as u32, per_wg.min(u32::MAX as usize) as u32];
+                let mut entries = entries.borrow_mut();
+                let j = entries.iter().position(|x| *x == e).unwrap_or(entries.len());
+                if j == MAX_ARGS {
+                    return Err(crate::Error::Invalid(format!("more than {MAX_ARGS} distinct indirect grids")));
+                }
+                if j == entries.len() {
+                    entries.push(e);
+                }
+                Ok(Grid::Indirect { buffer: args.shared_buffer().clone(), offset: 16 * j as u64 })
+            }
+            (None, Some(n)) => gpu.grid((n.div_ceil(n_div) * n_mul).div_ceil(per_wg) as u64),
+            (None, None) => unreachable!("a host count always has its value"),
+        }
+    }
+
+    /// `list` behind the kernel that writes its indirect dispatch arguments (device counts), as [`Passes`].
+    pub fn finish(self, gpu: &Gpu, list: Vec<Kernel>) -> Result<Passes> {
+        let mut all = Vec::new();
+        let mut keep = vec![self.tensor.clone()];
+        if let Some((args, entries)) = &self.indirect {
+            let entries = entries.borrow();
+            let max_dim = gpu.limits().max_compute_workgroups_per_dimension;
+            let mut p = vec![self.tensor.offset() as u32, self.cap as u32, entries.len() as u32, max_dim];
+            for e in entries.iter() {
+                p.extend([e[0], e[1], e[2], 0]);
+            }
+            p.resize(4 + 4 * MAX_ARGS, 0);
+            let pl = pipeline(gpu, (&SHADER, &SHADER_PORTABLE), WG, "dispatch_args", &[])?;
+            all.push(gpu.kernel("dispatch_args", pl, &p, &[&self.tensor, args], gpu.grid(1)?)?);
+            keep.push(args.clone());
+        }
+        all.extend(list);
+        Ok(Passes::new(all, keep))
     }
 }
 
@@ -113,11 +173,6 @@ pub(crate) fn pipeline(
     }
 }
 
-/// A linear grid for `items` elements at `per_wg` per workgroup.
-pub(crate) fn grid_for(gpu: &Gpu, items: usize, per_wg: usize) -> Result<Grid> {
-    gpu.grid(items.div_ceil(per_wg) as u64)
-}
-
 /// Levels of a scan of `len` elements: 1 when it fits one block.
 fn levels_for(len: usize) -> usize {
     let (mut levels, mut m) = (1, len);
@@ -131,8 +186,6 @@ fn levels_for(len: usize) -> usize {
 /// A scan job inside this crate: the length is `ceil(count / n_div) * n_mul`.
 pub(crate) struct Job<'a> {
     pub count: &'a CountSource,
-    /// Counts are clamped to this on the GPU.
-    pub count_cap: usize,
     pub n_div: usize,
     pub n_mul: usize,
     pub src: &'a Tensor,
@@ -151,7 +204,7 @@ impl Job<'_> {
 
     /// The largest length the kernels may see.
     fn max_len(&self) -> usize {
-        self.count.bound(self.count_cap).div_ceil(self.n_div) * self.n_mul
+        self.count.bound().div_ceil(self.n_div) * self.n_mul
     }
 
     /// The shader's `Params` for a kernel of level `level` (see scan.wgsl).
@@ -167,7 +220,7 @@ impl Job<'_> {
             aux.offset() as u32,
             vals.map_or(0, |v| v.offset() as u32),
             vals.is_some() as u32,
-            self.count_cap.min(u32::MAX as usize) as u32,
+            self.count.cap.min(u32::MAX as usize) as u32,
         ]
     }
 }
@@ -210,24 +263,15 @@ impl Scan {
         const OP: &str = "scan";
         let count = CountSource::new(gpu, OP, count, self.capacity)?;
         check_u32(OP, &[("input", input), ("output", output), ("total", total)])?;
-        let n = count.bound(self.capacity);
+        let n = count.bound();
         check_len(OP, &[("input", input), ("output", output)], n)?;
         if total.numel() == 0 {
             return shape_err(OP, "total must hold one element");
         }
         check_distinct(OP, &[("input", input), ("output", output), ("total", total)])?;
-        let job = Job {
-            count: &count,
-            count_cap: self.capacity,
-            n_div: 1,
-            n_mul: 1,
-            src: input,
-            dst: output,
-            total: Some(total),
-            flags: false,
-        };
+        let job = Job { count: &count, n_div: 1, n_mul: 1, src: input, dst: output, total: Some(total), flags: false };
         let list = self.build(gpu, &job)?;
-        Ok(Passes::new(list, vec![count.tensor.clone()]))
+        count.finish(gpu, list)
     }
 
     /// The exclusive scan of the block sums of level 0 (the offsets a level-0 down-sweep adds).
@@ -250,7 +294,7 @@ impl Scan {
         let data = |k: usize| if k == 0 { job.src } else { &self.levels[k - 1].0 };
         // Level k's output: the caller's destination for k = 0, else the scanned block sums of level k - 1.
         let out = |k: usize| if k == 0 { job.dst } else { &self.levels[k - 1].1 };
-        let grid = |k: usize| grid_for(gpu, max_len.div_ceil(BLOCK.pow(k as u32)), BLOCK);
+        let grid = |k: usize| job.count.grid(gpu, job.n_div, job.n_mul, BLOCK.pow(k as u32 + 1));
         let count = &job.count.tensor;
         let aligned = ("ALIGNED", job.aligned() as u32 as f64);
         let mut list = Vec::new();

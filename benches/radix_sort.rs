@@ -1,8 +1,8 @@
 //! Radix sort and scan throughput on the GPU beside the CPU's `sort_unstable` (`cargo bench --bench radix_sort`).
 //!
 //! GPU: random u32 keys with u32 values (their positions), sorted on all 32 bits with 4-bit and 8-bit
-//! digits, 1M and 8M pairs; every timed run starts from freshly uploaded random keys (the upload is
-//! not timed; the submit and the wait are). CPU: `slice::sort_unstable` of the same keys on one core,
+//! digits, 1M and 8M pairs (8M with 8-bit digits in the summary only); every timed run starts from
+//! freshly uploaded random keys (the upload is not timed; the submit and the wait are). CPU: `slice::sort_unstable` of the same keys on one core,
 //! and of the (key, value) pairs by key. Scan: exclusive u32 scan of 8M elements, GB/s counting
 //! 8 bytes per element (one read, one write; the kernels read the input twice).
 //! Samples are few (lavapipe is slow); the summary at the end prints keys/s and the GPU/CPU ratio.
@@ -65,7 +65,9 @@ fn bench_sort(c: &mut Criterion) {
     group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3));
     for n in SIZES {
         group.throughput(Throughput::Elements(n as u64));
-        for digit_bits in [4, 8] {
+        // 8-bit digits at 8M only in the summary: each sample takes seconds on lavapipe.
+        for digit_bits in if n == SIZES[0] { &[4, 8][..] } else { &[4][..] } {
+            let digit_bits = *digit_bits;
             let s = GpuSort::new(gpu, n, digit_bits);
             s.run_once(); // compiles the pipelines
             group.bench_function(BenchmarkId::new(format!("gpu_{digit_bits}bit"), n), |b| {
@@ -99,6 +101,17 @@ fn bench_scan(c: &mut Criterion) {
     group.finish();
 }
 
+/// CPU time of this process's threads (lavapipe runs the kernels on its own threads), in seconds;
+/// `None` off Linux. With other work on the machine it tells how much of the wall time was waiting.
+fn cpu_time() -> Option<f64> {
+    let mut ns = 0u64;
+    for e in std::fs::read_dir("/proc/self/task").ok()? {
+        let s = std::fs::read_to_string(e.ok()?.path().join("schedstat")).ok()?;
+        ns += s.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-9)
+}
+
 /// Median of `reps` timings of `f`.
 fn median(reps: usize, mut f: impl FnMut() -> Duration) -> f64 {
     let mut t: Vec<f64> = (0..reps).map(|_| f().as_secs_f64()).collect();
@@ -108,10 +121,10 @@ fn median(reps: usize, mut f: impl FnMut() -> Duration) -> f64 {
 
 fn summary(_: &mut Criterion) {
     let gpu = gpu();
-    println!("\nSummary ({}; medians of 5 runs; CPU sorts on one core):", gpu.info().name);
+    println!("\nSummary ({}; medians of 3 runs; CPU sorts on one core):", gpu.info().name);
     for n in SIZES {
         let data = keys(n, 1);
-        let cpu = median(5, || {
+        let cpu = median(3, || {
             let mut k = data.clone();
             let t = Instant::now();
             k.sort_unstable();
@@ -119,7 +132,7 @@ fn summary(_: &mut Criterion) {
             t.elapsed()
         });
         let pairs: Vec<(u32, u32)> = data.iter().copied().zip(0..).collect();
-        let cpu_pairs = median(5, || {
+        let cpu_pairs = median(3, || {
             let mut p = pairs.clone();
             let t = Instant::now();
             p.sort_unstable_by_key(|&(k, _)| k);
@@ -134,10 +147,17 @@ fn summary(_: &mut Criterion) {
         for digit_bits in [4, 8] {
             let s = GpuSort::new(gpu, n, digit_bits);
             s.run_once();
-            let t = median(5, || s.run_once());
+            let c0 = cpu_time();
+            let t = median(3, || s.run_once());
+            // CPU time per sort of all threads (lavapipe's workers do the GPU work), 3 sorts + uploads.
+            let cpu_note = match (gpu.is_cpu(), c0, cpu_time()) {
+                (true, Some(a), Some(b)) => format!(", {:.0} ms CPU per sort incl. upload", (b - a) / 3.0 * 1e3),
+                _ => String::new(),
+            };
             println!(
-                "  {n:>8} pairs: GPU {digit_bits}-bit digits {:7.1} Mkeys/s = {:.2}x sort_unstable, {:.2}x pairs",
+                "  {n:>8} pairs: GPU {digit_bits}-bit digits {:7.1} Mkeys/s ({:.0} ms) = {:.2}x sort_unstable, {:.2}x pairs{cpu_note}",
                 n as f64 / t / 1e6,
+                t * 1e3,
                 cpu / t,
                 cpu_pairs / t
             );
@@ -153,7 +173,7 @@ fn scan_summary(_: &mut Criterion) {
         let (out, total) = (gpu.zeros(&[n], DType::U32).unwrap(), gpu.zeros(&[1], DType::U32).unwrap());
         let passes = scan.kernels(gpu, &x, &out, &total, Count::Host(n)).unwrap();
         gpu.run(&passes.kernels()).unwrap();
-        let t = median(5, || {
+        let t = median(3, || {
             gpu.sync().unwrap();
             let t = Instant::now();
             gpu.run(&passes.kernels()).unwrap();

@@ -7,7 +7,12 @@
 //! sorted on (keys with equal low bits keep their input order); the keys themselves are moved whole.
 //!
 //! The element count is read by the shaders from a u32 ([`Count`]), so a sort of a GPU-produced number
-//! of elements needs no host sync; the ping-pong buffers are allocated once for the capacity.
+//! of elements needs no host sync (its grids are then indirect); the ping-pong buffers are allocated
+//! once for the capacity.
+//!
+//! Stability of the tile-local ranking rests on invocation order being key order; with subgroups it
+//! assumes subgroups are contiguous runs of `local_invocation_index` (see `workgroup_scan_subgroup.wgsl`),
+//! and the tests check it on the device they run on, with and without subgroups.
 
 use super::scan::{check_distinct, check_len, check_u32, pipeline, CountSource, Job, Scan};
 use super::scan::{WORKGROUP_SCAN, WORKGROUP_SCAN_SUBGROUP};
@@ -28,7 +33,11 @@ const TILE8: usize = 2048;
 /// Workgroup memory of scatter8 with the portable prelude (the larger of the two).
 const WG_MEM8: u64 = 16384 + 1024 + 5120;
 
-/// The digit width used by [`RadixSort::new`]: the faster on lavapipe (see `benches/radix_sort.rs`).
+/// The digit width used by [`RadixSort::new`]: on lavapipe 4-bit digits (8 passes for 32 bits) cost
+/// less CPU time than 8-bit ones (4 passes) at 1M and 8M pairs (see `benches/radix_sort.rs`): the
+/// 8-bit scatter's local split through workgroup memory and the 8-bit histogram's workgroup atomics
+/// cost about as much as the four passes they save. Discrete GPUs usually favour 8-bit digits (CUB,
+/// GPUSorting); that is unmeasured here.
 pub const DEFAULT_DIGIT_BITS: u32 = 4;
 
 /// A prepared radix sort of up to `capacity` (key, value) pairs on the low `key_bits` bits of the keys.

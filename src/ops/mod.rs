@@ -3,22 +3,27 @@
 
 pub mod batch_norm;
 pub mod causal_conv1d;
+pub mod compact;
 pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod copy;
 pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
+pub mod hash_table;
 pub mod layer_norm;
 pub mod matmul;
 pub mod max_pool2d;
+pub mod radix_sort;
 pub mod rms_norm;
+pub mod scan;
 pub mod selective_scan;
 pub mod seq;
 pub mod softmax;
 pub mod upsample_nearest;
 
 mod rows;
+pub use scan::{Count, Passes};
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -27,6 +32,8 @@ use crate::reference::{compare, Tol};
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
     let mut v = vec![];
+    v.push(compact::SHADER);
+    v.push(compact::SHADER_PORTABLE);
     v.push(copy::SHADER);
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
@@ -36,11 +43,16 @@ pub fn shaders() -> Vec<Shader> {
     v.push(dcnv3::SHADER_VEC4);
     v.push(elementwise::SHADER);
     v.extend(gemm::SHADERS.both());
+    v.push(hash_table::SHADER);
     v.push(layer_norm::SHADER);
     v.push(layer_norm::SHADER_PORTABLE);
     v.push(max_pool2d::SHADER);
+    v.push(radix_sort::SHADER);
+    v.push(radix_sort::SHADER_PORTABLE);
     v.push(rms_norm::SHADER);
     v.push(rms_norm::SHADER_PORTABLE);
+    v.push(scan::SHADER);
+    v.push(scan::SHADER_PORTABLE);
     v.push(selective_scan::SHADER);
     v.push(selective_scan::SHADER_SUBGROUP);
     v.push(softmax::SHADER);
@@ -73,6 +85,10 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         softmax::self_check,
         layer_norm::self_check,
         rms_norm::self_check,
+        scan::self_check,
+        compact::self_check,
+        radix_sort::self_check,
+        hash_table::self_check,
         causal_conv1d::self_check,
         selective_scan::self_check,
         dcnv3::self_check,
@@ -112,4 +128,25 @@ pub(crate) fn check_nonempty(op: &'static str, ts: &[&Tensor]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Like [`run_check`] for exact u32 results: the downloads of `outs`, concatenated, must equal `want`.
+/// `max_abs_err` is the largest difference (as f32), the tolerance zero.
+pub(crate) fn run_check_u32(gpu: &Gpu, op: &str, kernels: &[&Kernel], outs: &[&Tensor], want: &[u32]) -> Result<Check> {
+    let times = gpu.run_profiled(kernels)?;
+    let mut got: Vec<u32> = Vec::new();
+    for t in outs {
+        got.extend(gpu.download::<u32>(t)?);
+    }
+    if got.len() != want.len() {
+        return Err(crate::Error::Invalid(format!("{op}: {} results, the reference has {}", got.len(), want.len())));
+    }
+    let worst = got.iter().zip(want).map(|(&g, &w)| g.abs_diff(w)).max().unwrap_or(0);
+    Ok(Check {
+        op: op.to_string(),
+        passed: worst == 0,
+        max_abs_err: worst as f32,
+        tol: Tol { abs: 0.0, rel: 0.0 },
+        gpu_ms: times.iter().map(|t| t.ms).sum(),
+    })
 }

@@ -5,15 +5,19 @@
 
 pub mod batch_norm;
 pub mod causal_conv1d;
+pub mod compact;
 pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod copy;
 pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
+pub mod hash_table;
 pub mod layer_norm;
 pub mod max_pool2d;
+pub mod radix_sort;
 pub mod rms_norm;
+pub mod scan;
 pub mod selective_scan;
 pub mod softmax;
 pub mod upsample_nearest;

@@ -5,7 +5,9 @@ pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod elementwise;
 pub mod gemm;
+pub mod hilbert;
 pub mod matmul;
+pub mod permute;
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -18,6 +20,9 @@ pub fn shaders() -> Vec<Shader> {
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
     v.extend(conv_transpose2d::SHADERS.both());
+    v.push(hilbert::SHADER);
+    v.push(permute::SHADER);
+    v.push(permute::VEC4_SHADER);
     v
 }
 
@@ -34,7 +39,14 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check, gemm::self_check, conv2d::self_check, conv_transpose2d::self_check]
+    vec![
+        elementwise::self_check,
+        gemm::self_check,
+        conv2d::self_check,
+        conv_transpose2d::self_check,
+        hilbert::self_check,
+        permute::self_check,
+    ]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.
@@ -49,6 +61,24 @@ pub fn run_check(gpu: &Gpu, op: &str, kernels: &[&Kernel], out: &Tensor, want: &
         passed: worst.ratio <= 1.0,
         max_abs_err: worst.max_abs_err,
         tol,
+        gpu_ms: times.iter().map(|t| t.ms).sum(),
+    })
+}
+
+/// [`run_check`] for integer outputs, which must match exactly; `max_abs_err` is the largest difference.
+pub fn run_check_u32(gpu: &Gpu, op: &str, kernels: &[&Kernel], out: &Tensor, want: &[u32]) -> Result<Check> {
+    gpu.run(kernels)?;
+    let times = gpu.run_profiled(kernels)?;
+    let got: Vec<u32> = gpu.download(out)?;
+    if got.len() != want.len() {
+        return Err(crate::Error::Invalid(format!("length {} != reference length {}", got.len(), want.len())));
+    }
+    let worst = got.iter().zip(want).map(|(&g, &w)| g.abs_diff(w)).max().unwrap_or(0);
+    Ok(Check {
+        op: op.to_string(),
+        passed: worst == 0,
+        max_abs_err: worst as f32,
+        tol: Tol { abs: 0.0, rel: 0.0 },
         gpu_ms: times.iter().map(|t| t.ms).sum(),
     })
 }

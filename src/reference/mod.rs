@@ -7,6 +7,8 @@ pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod elementwise;
 pub mod gemm;
+pub mod hilbert;
+pub mod permute;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

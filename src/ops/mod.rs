@@ -11,9 +11,11 @@ pub mod dcnv3;
 pub mod elementwise;
 pub mod gemm;
 pub mod hash_table;
+pub mod hilbert;
 pub mod layer_norm;
 pub mod matmul;
 pub mod max_pool2d;
+pub mod permute;
 pub mod radix_sort;
 pub mod rms_norm;
 pub mod scan;
@@ -23,6 +25,7 @@ pub mod softmax;
 pub mod upsample_nearest;
 
 mod rows;
+
 pub use scan::{Count, Passes};
 
 use crate::error::{shape_err, Result};
@@ -58,6 +61,9 @@ pub fn shaders() -> Vec<Shader> {
     v.push(softmax::SHADER);
     v.push(softmax::SHADER_PORTABLE);
     v.push(upsample_nearest::SHADER);
+    v.push(hilbert::SHADER);
+    v.push(permute::SHADER);
+    v.push(permute::VEC4_SHADER);
     v
 }
 
@@ -92,6 +98,8 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         causal_conv1d::self_check,
         selective_scan::self_check,
         dcnv3::self_check,
+        hilbert::self_check,
+        permute::self_check,
     ]
 }
 
@@ -133,6 +141,7 @@ pub(crate) fn check_nonempty(op: &'static str, ts: &[&Tensor]) -> Result<()> {
 /// Like [`run_check`] for exact u32 results: the downloads of `outs`, concatenated, must equal `want`.
 /// `max_abs_err` is the largest difference (as f32), the tolerance zero.
 pub(crate) fn run_check_u32(gpu: &Gpu, op: &str, kernels: &[&Kernel], outs: &[&Tensor], want: &[u32]) -> Result<Check> {
+    gpu.run(kernels)?;
     let times = gpu.run_profiled(kernels)?;
     let mut got: Vec<u32> = Vec::new();
     for t in outs {

@@ -18,6 +18,12 @@ pub enum Error {
     Gpu { context: String, message: String },
     #[error("invalid argument: {0}")]
     Invalid(String),
+    /// An invalid or inconsistent model configuration; the message names the fields.
+    #[error("invalid config: {0}")]
+    Config(String),
+    /// A weights file that does not match the config: every problem found, at once.
+    #[error("{0}")]
+    Weights(Box<crate::model::weights::WeightsReport>),
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

@@ -1,10 +1,14 @@
 //! The bevdilation command line.
 
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use bevdilation::model::weights::{format_table, table};
+use bevdilation::model::{Config, Weights};
 use bevdilation::ops::matmul::MatmulCore;
 use bevdilation::ops::self_checks;
-use bevdilation::{Gpu, Result};
+use bevdilation::{Error, Gpu, Result};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -19,6 +23,43 @@ enum Command {
     /// List the GPU adapters, open the preferred one (BEVDILATION_ADAPTER=<name substring> picks
     /// another) and run every operator once against its CPU reference, printing pass/fail and GPU time.
     Devices,
+    /// Print the table of every weight tensor the model reads for a config (key, shape, dtype,
+    /// layout), or check a safetensors file against it (--check): lists what is missing,
+    /// unexpected, misshaped, of an unsupported dtype or truncated; exits non-zero on any problem.
+    Weights {
+        /// The model configuration (configs/*.json).
+        #[arg(long)]
+        config: PathBuf,
+        /// A safetensors file to check instead of printing the table.
+        #[arg(long, value_name = "WEIGHTS")]
+        check: Option<PathBuf>,
+        /// Only entries whose key starts with this prefix are weights (stripped before matching),
+        /// e.g. `weights/` for the golden files.
+        #[arg(long, default_value = "")]
+        prefix: String,
+    },
+}
+
+fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
+    let cfg = Config::load(config)?;
+    let (text, ok) = match check {
+        None => (format_table(&table(&cfg)), true),
+        Some(path) => match Weights::inspect(path, &cfg, prefix) {
+            (Some(w), report) => {
+                let mut t = format!("{}: OK, {} tensors for `{}`\n", path.display(), w.len(), cfg.name);
+                if !report.ignored.is_empty() {
+                    t += &format!("{}\n", report.ignored_summary());
+                }
+                (t, true)
+            }
+            (None, report) => (format!("{report}\n"), false),
+        },
+    };
+    // A closed pipe (`| head`) is not an error.
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Error::Invalid(format!("writing stdout: {e}"))),
+        _ => Ok(ok),
+    }
 }
 
 fn devices() -> Result<bool> {
@@ -73,6 +114,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Devices => devices(),
+        Command::Weights { config, check, prefix } => weights(&config, check.as_deref(), &prefix),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

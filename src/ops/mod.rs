@@ -1,11 +1,15 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
+pub mod bev_pool;
 pub mod conv2d;
 pub mod conv_transpose2d;
+pub mod depth_map;
 pub mod elementwise;
 pub mod gemm;
+pub mod local_max;
 pub mod matmul;
+pub mod point_sample;
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -18,6 +22,7 @@ pub fn shaders() -> Vec<Shader> {
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
     v.extend(conv_transpose2d::SHADERS.both());
+    v.extend([depth_map::SHADER, bev_pool::SHADER, point_sample::SHADER, local_max::SHADER]);
     v
 }
 
@@ -34,7 +39,16 @@ pub struct Check {
 
 /// Every operator's self-check, in the order `bevdilation devices` prints them.
 pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![elementwise::self_check, gemm::self_check, conv2d::self_check, conv_transpose2d::self_check]
+    vec![
+        elementwise::self_check,
+        gemm::self_check,
+        conv2d::self_check,
+        conv_transpose2d::self_check,
+        depth_map::self_check,
+        bev_pool::self_check,
+        point_sample::self_check,
+        local_max::self_check,
+    ]
 }
 
 /// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.

@@ -3,10 +3,15 @@
 //! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
 //! share no code with the shaders.
 
+pub mod bev_pool;
 pub mod conv2d;
 pub mod conv_transpose2d;
+pub mod depth_map;
 pub mod elementwise;
 pub mod gemm;
+pub mod local_max;
+pub mod point_sample;
+pub mod rig;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

@@ -1,0 +1,300 @@
+//! Lift-splat with BEV pool v2 (ARCHITECTURE.md §2.5, `shaders/bev_pool.wgsl`). The frustum-point →
+//! BEV-cell map depends only on the calibration: [`BevPool::new`] computes it on the host (float64, from
+//! the float32 frustum of the original) and sorts the kept points by cell into per-cell intervals; per
+//! frame one dispatch sums `depth_prob * context` over each cell's interval.
+
+use super::matmul::idx;
+use super::{check_f32, run_check, Check};
+use crate::calib::{inverse3, mul3, CameraCalib, Mat3};
+use crate::error::{shape_err, Error, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::reference::{bev_pool as reference, rig::random_rig, Rng, Tol};
+
+pub const SHADER: Shader = Shader { name: "bev_pool", parts: &[include_str!("../../shaders/bev_pool.wgsl")] };
+
+/// Largest channel group one thread accumulates (the shader's accumulator array).
+pub const MAX_CHANNELS_PER_THREAD: usize = 8;
+
+/// The BEV grid, `(lower, upper, step)` per axis (`camera.bev_grid`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BevGrid {
+    pub x: [f64; 3],
+    pub y: [f64; 3],
+    pub z: [f64; 3],
+}
+
+impl BevGrid {
+    /// Cells per axis `[X, Y, Z]`: `(upper - lower) / step`, rounded.
+    pub fn size(&self) -> [usize; 3] {
+        [self.x, self.y, self.z].map(|a| ((a[1] - a[0]) / a[2]).round().max(0.0) as usize)
+    }
+}
+
+/// Sizes of a lift-splat.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BevPoolDesc {
+    /// Network input `[H_in, W_in]`.
+    pub input_hw: [usize; 2],
+    /// Camera feature map `[h, w]`.
+    pub feature_hw: [usize; 2],
+    /// `(d0, d1, step)` of `camera.depth_bins`.
+    pub depth_bins: [f64; 3],
+    pub grid: BevGrid,
+    /// Context channels `C`.
+    pub channels: usize,
+}
+
+impl BevPoolDesc {
+    /// `D = len(arange(d0, d1, step)) = ceil((d1 - d0) / step)`.
+    pub fn depth_count(&self) -> usize {
+        let [d0, d1, s] = self.depth_bins;
+        ((d1 - d0) / s).ceil().max(0.0) as usize
+    }
+
+    fn validate(&self) -> Result<()> {
+        const OP: &str = "bev_pool";
+        let [d0, d1, s] = self.depth_bins;
+        let axes = [self.grid.x, self.grid.y, self.grid.z];
+        if !(s > 0.0 && d1 > d0 && d0.is_finite() && d1.is_finite())
+            || axes.iter().any(|a| !(a[2] > 0.0 && a[1] > a[0] && a[0].is_finite() && a[1].is_finite()))
+        {
+            return Err(Error::Invalid(format!("{OP}: bad depth bins or grid in {self:?}")));
+        }
+        let [gx, gy, gz] = self.grid.size();
+        if self.input_hw.contains(&0) || self.feature_hw.contains(&0) || self.channels == 0 || gx * gy == 0 {
+            return shape_err(OP, format!("empty size in {self:?}"));
+        }
+        if gz != 1 {
+            return shape_err(OP, format!("the z axis must have one cell, {self:?} gives {gz}"));
+        }
+        Ok(())
+    }
+}
+
+/// float32 `torch.linspace(start, end, n)[i]`: `start + i*step` for the first half, `end - (n-1-i)*step`
+/// for the rest, `step = (end - start) / (n - 1)` in float32.
+pub fn linspace_f32(start: f32, end: f32, n: usize, i: usize) -> f32 {
+    if n <= 1 {
+        return start;
+    }
+    let step = (end - start) / (n - 1) as f32;
+    if i < n / 2 {
+        start + step * i as f32
+    } else {
+        end - step * (n - 1 - i) as f32
+    }
+}
+
+/// A lift-splat prepared for one calibration: the per-cell intervals of the sorted frustum points on the GPU.
+pub struct BevPool {
+    pub desc: BevPoolDesc,
+    ncam: usize,
+    depth_count: usize,
+    kept: usize,
+    nonempty_cells: usize,
+    max_interval: usize,
+    ranges: Tensor,
+    ranks: Tensor,
+    channels_per_thread: usize,
+}
+
+impl BevPool {
+    /// `cams` carry `sensor2keyego` (ARCHITECTURE.md §1). Computes every frustum point's cell: frustum
+    /// `(u, v, d)` (float32 linspace / arange as the original), `q = post_rot⁻¹ ((u,v,d) - post_tran)`,
+    /// ego `= (R K⁻¹) (q_x q_z, q_y q_z, q_z) + t`, cell = truncation toward zero of `(ego - lower) / step`,
+    /// kept when inside the grid (all in float64); then sorts the kept points by cell (stable).
+    pub fn new(gpu: &Gpu, cams: &[CameraCalib], desc: &BevPoolDesc) -> Result<BevPool> {
+        const OP: &str = "bev_pool";
+        desc.validate()?;
+        if cams.is_empty() {
+            return shape_err(OP, "no cameras");
+        }
+        let [gx, gy, _] = desc.grid.size();
+        let cells = gx * gy;
+        let d = desc.depth_count();
+        let ([hin, win], [h, w], c) = (desc.input_hw, desc.feature_hw, desc.channels);
+        let hw = h * w;
+        idx(OP, cams.len() * d * hw)?;
+        idx(OP, cams.len() * c * hw)?;
+        idx(OP, c * cells)?;
+        let us: Vec<f64> = (0..w).map(|j| linspace_f32(0.0, (win - 1) as f32, w, j) as f64).collect();
+        let vs: Vec<f64> = (0..h).map(|i| linspace_f32(0.0, (hin - 1) as f32, h, i) as f64).collect();
+        let ds: Vec<f64> = (0..d).map(|k| (desc.depth_bins[0] + k as f64 * desc.depth_bins[2]) as f32 as f64).collect();
+        let lower = [desc.grid.x[0], desc.grid.y[0], desc.grid.z[0]];
+        let step = [desc.grid.x[2], desc.grid.y[2], desc.grid.z[2]];
+        let size = desc.grid.size().map(|v| v as f64);
+        // (cell, depth index, context base) of every kept point, in frustum order (cam, k, i, j).
+        let mut kept: Vec<(u32, u32, u32)> = Vec::new();
+        for (ci, cam) in cams.iter().enumerate() {
+            cam.validate(&format!("{OP}: camera {ci}"))?;
+            let inv_post = inverse3(&cam.post_rot)?;
+            let r: Mat3 = std::array::from_fn(|a| std::array::from_fn(|b| cam.sensor2ego[a][b]));
+            let combine = mul3(&r, &inverse3(&cam.intrinsics)?);
+            let t = [cam.sensor2ego[0][3], cam.sensor2ego[1][3], cam.sensor2ego[2][3]];
+            for (k, &dk) in ds.iter().enumerate() {
+                for (i, &v) in vs.iter().enumerate() {
+                    for (j, &u) in us.iter().enumerate() {
+                        let a = [u - cam.post_tran[0], v - cam.post_tran[1], dk - cam.post_tran[2]];
+                        let q: [f64; 3] = std::array::from_fn(|r| (0..3).map(|s| inv_post[r][s] * a[s]).sum());
+                        let pc = [q[0] * q[2], q[1] * q[2], q[2]];
+                        let mut cell = [0usize; 3];
+                        let mut inside = true;
+                        for ax in 0..3 {
+                            let e = (0..3).map(|s| combine[ax][s] * pc[s]).sum::<f64>() + t[ax];
+                            let g = ((e - lower[ax]) / step[ax]).trunc();
+                            inside &= g >= 0.0 && g < size[ax];
+                            cell[ax] = if inside { g as usize } else { 0 };
+                        }
+                        if inside {
+                            let pix = i * w + j;
+                            kept.push((
+                                (cell[1] * gx + cell[0]) as u32,
+                                ((ci * d + k) * hw + pix) as u32,
+                                (ci * c * hw + pix) as u32,
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        // Counting sort by cell keeps the frustum order inside a cell.
+        let mut ranges = vec![0u32; 2 * cells];
+        for &(cell, _, _) in &kept {
+            ranges[2 * cell as usize + 1] += 1;
+        }
+        let mut at = 0u32;
+        for cell in 0..cells {
+            ranges[2 * cell] = at;
+            at += ranges[2 * cell + 1];
+        }
+        let mut next: Vec<u32> = (0..cells).map(|cell| ranges[2 * cell]).collect();
+        let mut ranks = vec![0u32; 2 * kept.len()];
+        for &(cell, di, fb) in &kept {
+            let r = next[cell as usize] as usize;
+            next[cell as usize] += 1;
+            ranks[2 * r] = di;
+            ranks[2 * r + 1] = fb;
+        }
+        let lens = ranges.iter().skip(1).step_by(2);
+        let nonempty_cells = lens.clone().filter(|&&l| l > 0).count();
+        let max_interval = lens.copied().max().unwrap_or(0) as usize;
+        Ok(BevPool {
+            desc: *desc,
+            ncam: cams.len(),
+            depth_count: d,
+            kept: kept.len(),
+            nonempty_cells,
+            max_interval,
+            ranges: gpu.upload(&ranges, &[cells, 2])?,
+            ranks: gpu.upload(&ranks, &[kept.len(), 2])?,
+            channels_per_thread: if gpu.is_cpu() { MAX_CHANNELS_PER_THREAD } else { 1 },
+        })
+    }
+
+    /// Channels one thread accumulates (1 to [`MAX_CHANNELS_PER_THREAD`]; default 8 on CPU adapters,
+    /// where loads dominate, else 1).
+    pub fn with_channels_per_thread(mut self, cg: usize) -> Result<BevPool> {
+        if !(1..=MAX_CHANNELS_PER_THREAD).contains(&cg) {
+            return Err(Error::Invalid(format!("bev_pool: {cg} channels per thread (1 to {MAX_CHANNELS_PER_THREAD})")));
+        }
+        self.channels_per_thread = cg;
+        Ok(self)
+    }
+
+    /// Frustum points inside the grid.
+    pub fn kept_points(&self) -> usize {
+        self.kept
+    }
+    /// Cells with at least one frustum point (the intervals).
+    pub fn intervals(&self) -> usize {
+        self.nonempty_cells
+    }
+    /// The most frustum points of one cell.
+    pub fn max_interval(&self) -> usize {
+        self.max_interval
+    }
+    /// `[ncam, D, h, w]`.
+    pub fn depth_shape(&self) -> [usize; 4] {
+        let [h, w] = self.desc.feature_hw;
+        [self.ncam, self.depth_count, h, w]
+    }
+    /// `[ncam, C, h, w]`.
+    pub fn context_shape(&self) -> [usize; 4] {
+        let [h, w] = self.desc.feature_hw;
+        [self.ncam, self.desc.channels, h, w]
+    }
+    /// `[C, Y, X]`.
+    pub fn out_shape(&self) -> [usize; 3] {
+        let [gx, gy, _] = self.desc.grid.size();
+        [self.desc.channels, gy, gx]
+    }
+    /// Bytes one run reads and writes at least: both inputs once, the intervals, the output.
+    pub fn bytes_moved(&self) -> u64 {
+        let n = |s: &[usize]| s.iter().product::<usize>() as u64;
+        4 * (n(&self.depth_shape()) + n(&self.context_shape()) + n(&self.out_shape()))
+            + self.ranges.byte_len()
+            + self.ranks.byte_len()
+    }
+
+    /// `out [C, Y, X] = pool(depth_prob [ncam, D, h, w] * context [ncam, C, h, w])`; every cell is written.
+    pub fn kernel(&self, gpu: &Gpu, depth_prob: &Tensor, context: &Tensor, out: &Tensor) -> Result<Kernel> {
+        const OP: &str = "bev_pool";
+        check_f32(OP, &[depth_prob, context, out])?;
+        for (t, want, what) in [
+            (depth_prob, &self.depth_shape()[..], "depth_prob"),
+            (context, &self.context_shape()[..], "context"),
+            (out, &self.out_shape()[..], "output"),
+        ] {
+            if t.shape() != want {
+                return shape_err(OP, format!("{what} must be {want:?}, got {:?}", t.shape()));
+            }
+        }
+        let [c, gy, gx] = self.out_shape();
+        let [h, w] = self.desc.feature_hw;
+        let cg = self.channels_per_thread;
+        let groups = c.div_ceil(cg);
+        let params = [gx * gy, c, h * w, groups, depth_prob.offset(), context.offset(), out.offset()]
+            .into_iter()
+            .map(|v| idx(OP, v))
+            .collect::<Result<Vec<u32>>>()?;
+        for t in [depth_prob, context, out] {
+            idx(OP, t.offset() + t.numel())?;
+        }
+        let threads = idx(OP, gx * gy * groups)?;
+        gpu.kernel(
+            format!("bev_pool {}x{}x{h}x{w} -> {c}x{gy}x{gx} (cg {cg})", self.ncam, self.depth_count),
+            gpu.pipeline(&SHADER, "main", &[("CG", cg as f64)])?,
+            &params,
+            &[&self.ranges, &self.ranks, depth_prob, context, out],
+            gpu.grid((threads as u64).div_ceil(256))?,
+        )
+    }
+}
+
+/// A cell sums `n` products `depth * context` (inputs in [0, 1] x [-1, 1]) in float32 in frustum order
+/// against a float64 reference: the GEMM's dot-product bound for `n` terms.
+pub fn tolerance(max_interval: usize) -> Tol {
+    super::gemm::tolerance(max_interval)
+}
+
+/// Three random cameras, 12 depth bins, 10x16 features, 6 channels into a 24x20 grid.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let mut rng = Rng::new(41);
+    let desc = BevPoolDesc {
+        input_hw: [80, 128],
+        feature_hw: [10, 16],
+        depth_bins: [1.0, 25.0, 2.0],
+        grid: BevGrid { x: [-24.0, 24.0, 2.0], y: [-20.0, 20.0, 2.0], z: [-3.0, 5.0, 8.0] },
+        channels: 6,
+    };
+    let cams = random_rig(&mut rng, 3, desc.input_hw);
+    let pool = BevPool::new(gpu, &cams, &desc)?;
+    let depth = rng.vec(pool.depth_shape().iter().product(), 0.0, 1.0);
+    let ctx = rng.vec(pool.context_shape().iter().product(), -1.0, 1.0);
+    let (dt, ct) = (gpu.upload(&depth, &pool.depth_shape())?, gpu.upload(&ctx, &pool.context_shape())?);
+    let out = gpu.zeros(&pool.out_shape(), DType::F32)?;
+    let k = pool.kernel(gpu, &dt, &ct, &out)?;
+    let want = reference::bev_pool(&cams, &desc, &depth, &ctx);
+    let tol = tolerance(pool.max_interval());
+    run_check(gpu, &format!("bev_pool 3x12x10x16 -> 6x20x24 ({} points)", pool.kept_points()), &[&k], &out, &want, tol)
+}

@@ -1,0 +1,68 @@
+//! The head's heatmap local-maximum suppression (ARCHITECTURE.md §6.2, `shaders/local_max.wgsl`).
+
+use super::matmul::idx;
+use super::{check_f32, check_nonempty, run_check, Check};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::reference::{local_max as reference, Rng, Tol};
+
+pub const SHADER: Shader = Shader { name: "local_max", parts: &[include_str!("../../shaders/local_max.wgsl")] };
+
+/// Classes the skip mask covers.
+pub const MAX_CLASSES: usize = 256;
+
+/// `out = heat * (heat == max3x3(heat))` over `heat [classes, Y, X]`, the 3x3 max defined on interior
+/// cells only (border cells become 0); classes listed in `skip` (`head.nms_skip_classes`) pass unchanged.
+/// `out` has the same shape and must not alias `heat`.
+pub fn local_max(gpu: &Gpu, heat: &Tensor, skip: &[usize], out: &Tensor) -> Result<Kernel> {
+    const OP: &str = "local_max";
+    check_f32(OP, &[heat, out])?;
+    check_nonempty(OP, &[heat, out])?;
+    let (classes, ny, nx) = match *heat.shape() {
+        [k, y, x] => (k, y, x),
+        ref s => return shape_err(OP, format!("heatmap must be [classes, Y, X], got {s:?}")),
+    };
+    if out.shape() != heat.shape() {
+        return shape_err(OP, format!("output {:?} differs from the heatmap {:?}", out.shape(), heat.shape()));
+    }
+    if classes > MAX_CLASSES {
+        return shape_err(OP, format!("{classes} classes (at most {MAX_CLASSES})"));
+    }
+    let mut mask = [0u32; MAX_CLASSES / 32];
+    for &k in skip {
+        if k >= classes {
+            return shape_err(OP, format!("skip class {k} of {classes} classes"));
+        }
+        mask[k / 32] |= 1 << (k % 32);
+    }
+    let mut params = [classes, ny, nx, heat.offset(), out.offset(), 0, 0, 0]
+        .into_iter()
+        .map(|v| idx(OP, v))
+        .collect::<Result<Vec<u32>>>()?;
+    params.extend(mask);
+    let n = classes * ny * nx;
+    idx(OP, heat.offset() + n)?;
+    idx(OP, out.offset() + n)?;
+    gpu.kernel(
+        format!("local_max {classes}x{ny}x{nx}"),
+        gpu.pipeline(&SHADER, "main", &[])?,
+        &params,
+        &[heat, out],
+        gpu.grid(n.div_ceil(256) as u64)?,
+    )
+}
+
+/// Comparisons and copies only: the result is exact.
+pub const TOL: Tol = Tol { abs: 0.0, rel: 0.0 };
+
+/// A 10-class 60x50 map of coarse levels (many plateaus), classes 8 and 9 skipped.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let mut rng = Rng::new(61);
+    let (k, y, x) = (10, 60, 50);
+    let heat: Vec<f32> = (0..k * y * x).map(|_| rng.below(6) as f32 / 5.0).collect();
+    let ht = gpu.upload(&heat, &[k, y, x])?;
+    let out = gpu.zeros(&[k, y, x], DType::F32)?;
+    let kern = local_max(gpu, &ht, &[8, 9], &out)?;
+    let want = reference::local_max(&heat, k, y, x, &[8, 9]);
+    run_check(gpu, "local_max 10x60x50 skip 8,9", &[&kern], &out, &want, TOL)
+}

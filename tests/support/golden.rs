@@ -1,0 +1,75 @@
+//! The shared golden case (`../shared/golden/tiny-seed100.safetensors`, see its README): a minimal
+//! safetensors reader for the few tensors a test needs. Tests skip (with a note) when the file is absent.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+pub struct Golden {
+    bytes: Vec<u8>,
+    header: String,
+}
+
+impl Golden {
+    /// The golden file, or `None` (printing why) when this checkout has no `../shared/golden`.
+    pub fn open() -> Option<Golden> {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/golden/tiny-seed100.safetensors");
+        let Ok(bytes) = std::fs::read(&path) else {
+            eprintln!("skipping the golden check: {} not found", path.display());
+            return None;
+        };
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let header = String::from_utf8(bytes[8..8 + n].to_vec()).unwrap();
+        Some(Golden { bytes, header })
+    }
+
+    fn entry(&self, name: &str) -> (String, Vec<usize>, &[u8]) {
+        let key = format!("\"{name}\":");
+        let at = self.header.find(&key).unwrap_or_else(|| panic!("golden tensor {name} missing")) + key.len();
+        let body = &self.header[at..at + self.header[at..].find('}').unwrap()];
+        let field = |f: &str| {
+            let s = &body[body.find(&format!("\"{f}\"")).unwrap() + f.len() + 2..];
+            let s = &s[s.find(|c: char| c == '"' || c == '[').unwrap()..];
+            let end = if s.starts_with('"') { s[1..].find('"').unwrap() + 2 } else { s.find(']').unwrap() + 1 };
+            s[..end].trim_matches(|c| c == '"' || c == '[' || c == ']').to_string()
+        };
+        let nums = |s: String| -> Vec<usize> {
+            s.split(',').filter(|v| !v.trim().is_empty()).map(|v| v.trim().parse().unwrap()).collect()
+        };
+        let (dtype, shape, offs) = (field("dtype"), nums(field("shape")), nums(field("data_offsets")));
+        let base = 8 + self.header.len();
+        (dtype, shape, &self.bytes[base + offs[0]..base + offs[1]])
+    }
+
+    /// A float32 tensor and its shape.
+    pub fn f32(&self, name: &str) -> (Vec<f32>, Vec<usize>) {
+        let (dtype, shape, data) = self.entry(name);
+        assert_eq!(dtype, "F32", "{name}");
+        (data.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect(), shape)
+    }
+
+    /// An int32 tensor and its shape.
+    pub fn i32(&self, name: &str) -> (Vec<i32>, Vec<usize>) {
+        let (dtype, shape, data) = self.entry(name);
+        assert_eq!(dtype, "I32", "{name}");
+        (data.chunks_exact(4).map(|b| i32::from_le_bytes(b.try_into().unwrap())).collect(), shape)
+    }
+
+    /// The golden cameras (`inputs/intrinsics`, `sensor2ego`, `post_rot`, `post_tran`; identity ego poses).
+    pub fn cameras(&self) -> Vec<bevdilation::calib::CameraCalib> {
+        let (k, s) = self.f32("inputs/intrinsics");
+        let (e, _) = self.f32("inputs/sensor2ego");
+        let (r, _) = self.f32("inputs/post_rot");
+        let (t, _) = self.f32("inputs/post_tran");
+        (0..s[0])
+            .map(|i| {
+                bevdilation::calib::CameraCalib::from_f32(
+                    &k[9 * i..][..9],
+                    &e[16 * i..][..16],
+                    &r[9 * i..][..9],
+                    &t[3 * i..][..3],
+                )
+                .unwrap()
+            })
+            .collect()
+    }
+}

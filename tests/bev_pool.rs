@@ -23,25 +23,25 @@ fn desc(channels: usize) -> BevPoolDesc {
 }
 
 /// Runs the pool on random inputs (output pre-filled with garbage) and compares with the reference.
-fn check(cams: &[CameraCalib], d: &BevPoolDesc, cg: Option<usize>, seed: u64) -> BevPool {
+fn check(cams: &[CameraCalib], d: &BevPoolDesc, quads: Option<usize>, seed: u64) -> BevPool {
     let gpu = gpu();
     let mut rng = Rng::new(seed);
     let mut pool = BevPool::new(gpu, cams, d).unwrap();
-    if let Some(cg) = cg {
-        pool = pool.with_channels_per_thread(cg).unwrap();
+    if let Some(v) = quads {
+        pool = pool.with_quads_per_thread(v).unwrap();
     }
     let depth = rng.vec(pool.depth_shape().iter().product(), 0.0, 1.0);
     let ctx = rng.vec(pool.context_shape().iter().product(), -1.0, 1.0);
     let (dt, ct) = (gpu.upload(&depth, &pool.depth_shape()).unwrap(), gpu.upload(&ctx, &pool.context_shape()).unwrap());
     let out = gpu.upload(&vec![f32::NAN; pool.out_shape().iter().product()], &pool.out_shape()).unwrap();
-    gpu.run(&[&pool.kernel(gpu, &dt, &ct, &out).unwrap()]).unwrap();
+    gpu.run(&pool.kernels(gpu, &dt, &ct, &out).unwrap().all()).unwrap();
     let want = reference::bev_pool(cams, d, &depth, &ctx);
     assert_close(
         gpu,
         &out,
         &want,
         tolerance(pool.max_interval()),
-        &format!("{} cams, C {}, cg {cg:?}", cams.len(), d.channels),
+        &format!("{} cams, C {}, quads per thread {quads:?}", cams.len(), d.channels),
     );
     // The host-side intervals agree with the reference's cell map.
     let cells = reference::frustum_cells(cams, d);
@@ -56,10 +56,13 @@ fn check(cams: &[CameraCalib], d: &BevPoolDesc, cg: Option<usize>, seed: u64) ->
 #[test]
 fn random_rigs_every_channel_grouping() {
     let mut rng = Rng::new(1);
-    for (ncam, c, cg) in [(3, 5, None), (2, 13, Some(1)), (2, 13, Some(4)), (1, 8, Some(8)), (4, 3, Some(2))] {
+    // Channel counts around the quads and the per-thread groups (padding channels and quads).
+    for (ncam, c, v) in
+        [(3, 5, None), (2, 13, Some(1)), (2, 13, Some(3)), (1, 32, Some(8)), (4, 3, Some(2)), (2, 40, None)]
+    {
         let d = desc(c);
         let cams = random_rig(&mut rng, ncam, d.input_hw);
-        let pool = check(&cams, &d, cg, c as u64);
+        let pool = check(&cams, &d, v, c as u64);
         let frustum: usize = pool.depth_shape().iter().product();
         let (kept, longest) = (pool.kept_points(), pool.max_interval());
         assert!(3 * kept > frustum && longest > 3, "the rig should fill the grid: {kept} of {frustum}, {longest}");
@@ -92,7 +95,7 @@ fn truncation_toward_zero_at_the_lower_bound() {
     let ctx = [1.0f32, -0.5];
     let (dt, ct) = (gpu.upload(&depth, &[1, 6, 1, 1]).unwrap(), gpu.upload(&ctx, &[1, 2, 1, 1]).unwrap());
     let out = gpu.zeros(&[2, 2, 2], DType::F32).unwrap();
-    gpu.run(&[&pool.kernel(gpu, &dt, &ct, &out).unwrap()]).unwrap();
+    gpu.run(&pool.kernels(gpu, &dt, &ct, &out).unwrap().all()).unwrap();
     // [c][y][x]: cell (x 0, y 1) gets bins 0..3 (7), cell (x 1, y 1) bins 3, 4 (24).
     let want = [0.0, 0.0, 7.0, 24.0, 0.0, 0.0, -3.5, -12.0];
     assert_close(gpu, &out, &want, bevdilation::reference::Tol { abs: 0.0, rel: 0.0 }, "truncation");
@@ -112,7 +115,7 @@ fn frustum_outside_the_grid_gives_zeros() {
     let out = gpu.upload(&vec![5.0f32; pool.out_shape().iter().product()], &pool.out_shape()).unwrap();
     let dt = gpu.zeros(&pool.depth_shape(), DType::F32).unwrap();
     let ct = gpu.zeros(&pool.context_shape(), DType::F32).unwrap();
-    gpu.run(&[&pool.kernel(gpu, &dt, &ct, &out).unwrap()]).unwrap();
+    gpu.run(&pool.kernels(gpu, &dt, &ct, &out).unwrap().all()).unwrap();
     assert!(gpu.download::<f32>(&out).unwrap().iter().all(|&v| v == 0.0));
 }
 
@@ -144,14 +147,14 @@ fn windows_of_larger_buffers() {
     let (dt, ct) = (gpu.upload(&depth, &[nd + 7]).unwrap(), gpu.upload(&ctx, &[nc + 3]).unwrap());
     let ot = gpu.upload(&vec![9.0f32; no + 11], &[no + 11]).unwrap();
     let k = pool
-        .kernel(
+        .kernels(
             gpu,
             &dt.view(7, &pool.depth_shape()).unwrap(),
             &ct.view(3, &pool.context_shape()).unwrap(),
             &ot.view(5, &pool.out_shape()).unwrap(),
         )
         .unwrap();
-    gpu.run(&[&k]).unwrap();
+    gpu.run(&k.all()).unwrap();
     let mut want = vec![9.0f32; no + 11];
     want[5..5 + no].copy_from_slice(&reference::bev_pool(&cams, &d, &depth[7..], &ctx[3..]));
     assert_close(gpu, &ot, &want, tolerance(pool.max_interval()), "windows");
@@ -188,15 +191,15 @@ fn bad_input_is_an_error() {
     sing[1].post_rot[0] = [0.0; 3];
     assert!(BevPool::new(gpu, &sing, &d).is_err(), "singular post_rot");
     let pool = BevPool::new(gpu, &cams, &d).unwrap();
-    assert!(BevPool::new(gpu, &cams, &d).unwrap().with_channels_per_thread(9).is_err());
-    assert!(BevPool::new(gpu, &cams, &d).unwrap().with_channels_per_thread(0).is_err());
+    assert!(BevPool::new(gpu, &cams, &d).unwrap().with_quads_per_thread(9).is_err());
+    assert!(BevPool::new(gpu, &cams, &d).unwrap().with_quads_per_thread(0).is_err());
     let dt = gpu.zeros(&pool.depth_shape(), DType::F32).unwrap();
     let ct = gpu.zeros(&pool.context_shape(), DType::F32).unwrap();
     let out = gpu.zeros(&pool.out_shape(), DType::F32).unwrap();
-    assert!(pool.kernel(gpu, &dt, &ct, &out).is_ok());
-    assert!(pool.kernel(gpu, &ct, &dt, &out).is_err(), "swapped inputs");
-    assert!(pool.kernel(gpu, &dt, &ct, &gpu.zeros(&[4, 40, 41], DType::F32).unwrap()).is_err(), "output shape");
-    assert!(pool.kernel(gpu, &dt, &gpu.zeros(&pool.context_shape(), DType::U32).unwrap(), &out).is_err(), "u32");
+    assert!(pool.kernels(gpu, &dt, &ct, &out).is_ok());
+    assert!(pool.kernels(gpu, &ct, &dt, &out).is_err(), "swapped inputs");
+    assert!(pool.kernels(gpu, &dt, &ct, &gpu.zeros(&[4, 40, 41], DType::F32).unwrap()).is_err(), "output shape");
+    assert!(pool.kernels(gpu, &dt, &gpu.zeros(&pool.context_shape(), DType::U32).unwrap(), &out).is_err(), "u32");
 }
 
 #[test]
@@ -218,7 +221,7 @@ fn golden_tiny_case() {
     let pool = BevPool::new(gpu, &cams, &d).unwrap();
     let (dt, ct) = (gpu.upload(&depth, &ds).unwrap(), gpu.upload(&ctx, &cs).unwrap());
     let out = gpu.zeros(&pool.out_shape(), DType::F32).unwrap();
-    gpu.run(&[&pool.kernel(gpu, &dt, &ct, &out).unwrap()]).unwrap();
+    gpu.run(&pool.kernels(gpu, &dt, &ct, &out).unwrap().all()).unwrap();
     // Sums of up to max_interval float32 products in another order than the original's.
     let tol = bevdilation::reference::Tol { abs: 1e-6, rel: 1e-5 };
     assert_close(gpu, &out, &want, tol, "golden img.bev");

@@ -1,7 +1,8 @@
 //! Lift-splat with BEV pool v2 (ARCHITECTURE.md §2.5, `shaders/bev_pool.wgsl`). The frustum-point →
 //! BEV-cell map depends only on the calibration: [`BevPool::new`] computes it on the host (float64, from
 //! the float32 frustum of the original) and sorts the kept points by cell into per-cell intervals; per
-//! frame one dispatch sums `depth_prob * context` over each cell's interval.
+//! frame one dispatch turns the context channels-last (`shaders/bev_pool_context.wgsl`, so a point's
+//! channels are read as vec4s) and one sums `depth_prob * context` over each cell's interval.
 
 use super::matmul::idx;
 use super::{check_f32, run_check, Check};
@@ -11,9 +12,11 @@ use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{bev_pool as reference, rig::random_rig, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "bev_pool", parts: &[include_str!("../../shaders/bev_pool.wgsl")] };
+pub const CONTEXT_SHADER: Shader =
+    Shader { name: "bev_pool_context", parts: &[include_str!("../../shaders/bev_pool_context.wgsl")] };
 
-/// Largest channel group one thread accumulates (the shader's accumulator array).
-pub const MAX_CHANNELS_PER_THREAD: usize = 8;
+/// Most channel quads one thread accumulates (the shader's accumulator array): 32 channels.
+pub const MAX_QUADS_PER_THREAD: usize = 8;
 
 /// The BEV grid, `(lower, upper, step)` per axis (`camera.bev_grid`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -95,7 +98,21 @@ pub struct BevPool {
     max_interval: usize,
     ranges: Tensor,
     ranks: Tensor,
-    channels_per_thread: usize,
+    quads_per_thread: usize,
+}
+
+/// The two dispatches of a lift-splat (run in this order) and the channels-last context they share.
+#[derive(Debug)]
+pub struct BevPoolKernels {
+    pub context: Kernel,
+    pub pool: Kernel,
+    pub context_t: Tensor,
+}
+
+impl BevPoolKernels {
+    pub fn all(&self) -> [&Kernel; 2] {
+        [&self.context, &self.pool]
+    }
 }
 
 impl BevPool {
@@ -123,7 +140,7 @@ impl BevPool {
         let lower = [desc.grid.x[0], desc.grid.y[0], desc.grid.z[0]];
         let step = [desc.grid.x[2], desc.grid.y[2], desc.grid.z[2]];
         let size = desc.grid.size().map(|v| v as f64);
-        // (cell, depth index, context base) of every kept point, in frustum order (cam, k, i, j).
+        // (cell, depth index, pixel) of every kept point, in frustum order (cam, k, i, j).
         let mut kept: Vec<(u32, u32, u32)> = Vec::new();
         for (ci, cam) in cams.iter().enumerate() {
             cam.validate(&format!("{OP}: camera {ci}"))?;
@@ -150,7 +167,7 @@ impl BevPool {
                             kept.push((
                                 (cell[1] * gx + cell[0]) as u32,
                                 ((ci * d + k) * hw + pix) as u32,
-                                (ci * c * hw + pix) as u32,
+                                (ci * hw + pix) as u32,
                             ));
                         }
                     }
@@ -169,11 +186,11 @@ impl BevPool {
         }
         let mut next: Vec<u32> = (0..cells).map(|cell| ranges[2 * cell]).collect();
         let mut ranks = vec![0u32; 2 * kept.len()];
-        for &(cell, di, fb) in &kept {
+        for &(cell, di, pix) in &kept {
             let r = next[cell as usize] as usize;
             next[cell as usize] += 1;
             ranks[2 * r] = di;
-            ranks[2 * r + 1] = fb;
+            ranks[2 * r + 1] = pix;
         }
         let lens = ranges.iter().skip(1).step_by(2);
         let nonempty_cells = lens.clone().filter(|&&l| l > 0).count();
@@ -187,17 +204,19 @@ impl BevPool {
             max_interval,
             ranges: gpu.upload(&ranges, &[cells, 2])?,
             ranks: gpu.upload(&ranks, &[kept.len(), 2])?,
-            channels_per_thread: if gpu.is_cpu() { MAX_CHANNELS_PER_THREAD } else { 1 },
+            quads_per_thread: if gpu.is_cpu() { MAX_QUADS_PER_THREAD.min(c.div_ceil(4)) } else { 1 },
         })
     }
 
-    /// Channels one thread accumulates (1 to [`MAX_CHANNELS_PER_THREAD`]; default 8 on CPU adapters,
-    /// where loads dominate, else 1).
-    pub fn with_channels_per_thread(mut self, cg: usize) -> Result<BevPool> {
-        if !(1..=MAX_CHANNELS_PER_THREAD).contains(&cg) {
-            return Err(Error::Invalid(format!("bev_pool: {cg} channels per thread (1 to {MAX_CHANNELS_PER_THREAD})")));
+    /// Channel quads one thread accumulates (1 to [`MAX_QUADS_PER_THREAD`]; default: all channels, up to
+    /// 32, on CPU adapters, where every load costs, else 1 so neighbouring threads share a pixel's row).
+    pub fn with_quads_per_thread(mut self, v: usize) -> Result<BevPool> {
+        if !(1..=MAX_QUADS_PER_THREAD).contains(&v) {
+            return Err(Error::Invalid(format!(
+                "bev_pool: {v} channel quads per thread (1 to {MAX_QUADS_PER_THREAD})"
+            )));
         }
-        self.channels_per_thread = cg;
+        self.quads_per_thread = v;
         Ok(self)
     }
 
@@ -237,7 +256,8 @@ impl BevPool {
     }
 
     /// `out [C, Y, X] = pool(depth_prob [ncam, D, h, w] * context [ncam, C, h, w])`; every cell is written.
-    pub fn kernel(&self, gpu: &Gpu, depth_prob: &Tensor, context: &Tensor, out: &Tensor) -> Result<Kernel> {
+    /// Allocates the channels-last copy of the context the two dispatches share.
+    pub fn kernels(&self, gpu: &Gpu, depth_prob: &Tensor, context: &Tensor, out: &Tensor) -> Result<BevPoolKernels> {
         const OP: &str = "bev_pool";
         check_f32(OP, &[depth_prob, context, out])?;
         for (t, want, what) in [
@@ -251,23 +271,37 @@ impl BevPool {
         }
         let [c, gy, gx] = self.out_shape();
         let [h, w] = self.desc.feature_hw;
-        let cg = self.channels_per_thread;
-        let groups = c.div_ceil(cg);
-        let params = [gx * gy, c, h * w, groups, depth_prob.offset(), context.offset(), out.offset()]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
+        let v = self.quads_per_thread;
+        let c4 = c.div_ceil(4).next_multiple_of(v);
+        let pixels = self.ncam * h * w;
         for t in [depth_prob, context, out] {
             idx(OP, t.offset() + t.numel())?;
         }
-        let threads = idx(OP, gx * gy * groups)?;
-        gpu.kernel(
-            format!("bev_pool {}x{}x{h}x{w} -> {c}x{gy}x{gx} (cg {cg})", self.ncam, self.depth_count),
-            gpu.pipeline(&SHADER, "main", &[("CG", cg as f64)])?,
+        let context_t = gpu.zeros(&[pixels, 4 * c4], DType::F32)?;
+        let params =
+            [pixels, h * w, c, c4, context.offset()].into_iter().map(|v| idx(OP, v)).collect::<Result<Vec<u32>>>()?;
+        let label = format!("bev_pool {}x{}x{h}x{w} -> {c}x{gy}x{gx}", self.ncam, self.depth_count);
+        let ctx_kernel = gpu.kernel(
+            format!("{label} context"),
+            gpu.pipeline(&CONTEXT_SHADER, "main", &[])?,
             &params,
-            &[&self.ranges, &self.ranks, depth_prob, context, out],
+            &[context, &context_t],
+            gpu.grid(((pixels * c4) as u64).div_ceil(256))?,
+        )?;
+        let groups = c4 / v;
+        let params = [gx * gy, c, c4, groups, depth_prob.offset(), out.offset()]
+            .into_iter()
+            .map(|v| idx(OP, v))
+            .collect::<Result<Vec<u32>>>()?;
+        let threads = idx(OP, gx * gy * groups)?;
+        let pool = gpu.kernel(
+            format!("{label} pool (v{v})"),
+            gpu.pipeline(&SHADER, "main", &[("V", v as f64)])?,
+            &params,
+            &[&self.ranges, &self.ranks, depth_prob, &context_t, out],
             gpu.grid((threads as u64).div_ceil(256))?,
-        )
+        )?;
+        Ok(BevPoolKernels { context: ctx_kernel, pool, context_t })
     }
 }
 
@@ -293,8 +327,9 @@ pub fn self_check(gpu: &Gpu) -> Result<Check> {
     let ctx = rng.vec(pool.context_shape().iter().product(), -1.0, 1.0);
     let (dt, ct) = (gpu.upload(&depth, &pool.depth_shape())?, gpu.upload(&ctx, &pool.context_shape())?);
     let out = gpu.zeros(&pool.out_shape(), DType::F32)?;
-    let k = pool.kernel(gpu, &dt, &ct, &out)?;
+    let k = pool.kernels(gpu, &dt, &ct, &out)?;
     let want = reference::bev_pool(&cams, &desc, &depth, &ctx);
     let tol = tolerance(pool.max_interval());
-    run_check(gpu, &format!("bev_pool 3x12x10x16 -> 6x20x24 ({} points)", pool.kept_points()), &[&k], &out, &want, tol)
+    let what = format!("bev_pool 3x12x10x16 -> 6x20x24 ({} points)", pool.kept_points());
+    run_check(gpu, &what, &k.all(), &out, &want, tol)
 }

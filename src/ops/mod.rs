@@ -22,7 +22,7 @@ pub fn shaders() -> Vec<Shader> {
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
     v.extend(conv_transpose2d::SHADERS.both());
-    v.extend([depth_map::SHADER, bev_pool::SHADER, point_sample::SHADER, local_max::SHADER]);
+    v.extend([depth_map::SHADER, bev_pool::SHADER, bev_pool::CONTEXT_SHADER, point_sample::SHADER, local_max::SHADER]);
     v
 }
 

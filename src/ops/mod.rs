@@ -2,20 +2,24 @@
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
 pub mod batch_norm;
+pub mod bev_pool;
 pub mod causal_conv1d;
 pub mod compact;
 pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod copy;
 pub mod dcnv3;
+pub mod depth_map;
 pub mod elementwise;
 pub mod gemm;
 pub mod hash_table;
 pub mod hilbert;
 pub mod layer_norm;
+pub mod local_max;
 pub mod matmul;
 pub mod max_pool2d;
 pub mod permute;
+pub mod point_sample;
 pub mod radix_sort;
 pub mod rms_norm;
 pub mod scan;
@@ -64,6 +68,11 @@ pub fn shaders() -> Vec<Shader> {
     v.push(hilbert::SHADER);
     v.push(permute::SHADER);
     v.push(permute::VEC4_SHADER);
+    v.push(bev_pool::SHADER);
+    v.push(bev_pool::CONTEXT_SHADER);
+    v.push(depth_map::SHADER);
+    v.push(local_max::SHADER);
+    v.push(point_sample::SHADER);
     v
 }
 
@@ -100,6 +109,10 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         dcnv3::self_check,
         hilbert::self_check,
         permute::self_check,
+        depth_map::self_check,
+        bev_pool::self_check,
+        point_sample::self_check,
+        local_max::self_check,
     ]
 }
 

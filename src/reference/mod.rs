@@ -4,20 +4,25 @@
 //! share no code with the shaders.
 
 pub mod batch_norm;
+pub mod bev_pool;
 pub mod causal_conv1d;
 pub mod compact;
 pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod copy;
 pub mod dcnv3;
+pub mod depth_map;
 pub mod elementwise;
 pub mod gemm;
 pub mod hash_table;
 pub mod hilbert;
 pub mod layer_norm;
+pub mod local_max;
 pub mod max_pool2d;
 pub mod permute;
+pub mod point_sample;
 pub mod radix_sort;
+pub mod rig;
 pub mod rms_norm;
 pub mod scan;
 pub mod selective_scan;

@@ -1,7 +1,7 @@
 //! ConvTranspose2d with kernel = stride and no padding (the BEV decoders), as a GEMM on the matmul
 //! cores (`shaders/conv_transpose2d.wgsl`) with the fused epilogue.
 
-use super::matmul::{idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
+use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
@@ -35,13 +35,7 @@ impl ConvTranspose2d {
         }
         // [cin, cout*s*s] -> [cout*s*s, cin], rows padded with zeros to a multiple of 4 (read as vec4s).
         let m = cout * s * s;
-        let kp = cin.next_multiple_of(4);
-        let mut t = vec![0.0; m * kp];
-        for ci in 0..cin {
-            for r in 0..m {
-                t[r * kp + ci] = weight[ci * m + r];
-            }
-        }
+        let (t, kp) = transpose_padded(weight, cin, m, 4);
         Ok(ConvTranspose2d {
             cin,
             cout,

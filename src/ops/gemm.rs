@@ -1,6 +1,6 @@
 //! GEMM and Linear (`shaders/gemm.wgsl` on either matmul core) with the fused epilogue.
 
-use super::matmul::{idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
+use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
@@ -115,12 +115,7 @@ impl Linear {
                 format!("weight of {} values for [{out_features}, {in_features}]", weight.len()),
             );
         }
-        let mut t = vec![0.0; weight.len()];
-        for o in 0..out_features {
-            for i in 0..in_features {
-                t[i * out_features + o] = weight[o * in_features + i];
-            }
-        }
+        let (t, _) = transpose_padded(weight, out_features, in_features, 1);
         Ok(Linear {
             in_features,
             out_features,

@@ -253,3 +253,16 @@ pub(crate) fn epilogue_kernel(
 pub(crate) fn idx(op: &'static str, v: usize) -> Result<u32> {
     u32::try_from(v).map_err(|_| Error::Shape { op, msg: format!("{v} does not fit the shader's 32-bit indices") })
 }
+
+/// Transposes a row-major `[rows, cols]` weight to `[cols, rows']`, each new row zero-padded to a multiple of
+/// `pad` (the layout the cores read as vec4s when `pad` is 4).
+pub(crate) fn transpose_padded(src: &[f32], rows: usize, cols: usize, pad: usize) -> (Vec<f32>, usize) {
+    let rp = rows.next_multiple_of(pad);
+    let mut t = vec![0.0; cols * rp];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rp + r] = src[r * cols + c];
+        }
+    }
+    (t, rp)
+}

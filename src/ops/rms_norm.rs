@@ -1,6 +1,6 @@
 //! RMSNorm over the last dimension, as mamba-ssm (`shaders/rms_norm.wgsl`).
 
-use super::rows::{RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
+use super::rows::{check_norm_output, RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
@@ -26,15 +26,7 @@ pub fn rms_norm(gpu: &Gpu, x: &Tensor, weight: &Tensor, eps: f32, out: &Tensor) 
             format!("weight {:?} must hold the {c} channels of the input {:?}", weight.shape(), x.shape()),
         );
     }
-    if out.numel() != x.numel() {
-        return shape_err(OP, format!("output {:?} differs in size from the input {:?}", out.shape(), x.shape()));
-    }
-    if !(eps >= 0.0 && eps.is_finite()) {
-        return shape_err(OP, format!("eps {eps} must be a finite non-negative number"));
-    }
-    if x.buffer() == out.buffer() {
-        return shape_err(OP, "input and output must be different buffers");
-    }
+    check_norm_output(OP, x, out, eps)?;
     let rows = x.numel() / c;
     let plan = RowPlan::new(gpu, c);
     let pipeline = gpu.pipeline(plan.shader(&SHADER, &SHADER_PORTABLE), "main", &plan.constants())?;

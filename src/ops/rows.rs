@@ -1,8 +1,8 @@
 //! Shared by the row kernels (softmax, layer_norm, rms_norm): the team-reduction WGSL preludes and
 //! the choice of team size, values per invocation and workgroup size for a row length.
 
-use crate::error::Result;
-use crate::gpu::{Gpu, Grid, Shader};
+use crate::error::{shape_err, Result};
+use crate::gpu::{Gpu, Grid, Shader, Tensor};
 
 /// Team reductions with subgroup operations (devices with one fixed subgroup size).
 pub(crate) const REDUCE_SUBGROUP: &str = include_str!("../../shaders/reduce_subgroup.wgsl");
@@ -94,4 +94,18 @@ impl RowPlan {
         let wgs = rows.div_ceil(self.wg / self.team);
         (wgs / MIN_GRID).clamp(1, ROWS_PER_TEAM)
     }
+}
+
+/// The checks LayerNorm and RMSNorm share: an output as large as the input, in another buffer, and a usable eps.
+pub(crate) fn check_norm_output(op: &'static str, x: &Tensor, out: &Tensor, eps: f32) -> Result<()> {
+    if out.numel() != x.numel() {
+        return shape_err(op, format!("output {:?} differs in size from the input {:?}", out.shape(), x.shape()));
+    }
+    if !(eps >= 0.0 && eps.is_finite()) {
+        return shape_err(op, format!("eps {eps} must be a finite non-negative number"));
+    }
+    if x.buffer() == out.buffer() {
+        return shape_err(op, "input and output must be different buffers");
+    }
+    Ok(())
 }

@@ -71,8 +71,15 @@ class Weights:
         return k in self.d
 
 
-def bn(x, W, p, eps, channel_dim=0):
-    """Eval-mode BatchNorm on any layout whose channel axis is `channel_dim`."""
+# Optional hook for the golden generator (make_golden.py): called as BN_HOOK(W, prefix, x, channel_dim, mask)
+# before every BatchNorm so that it can set data-calibrated running statistics. None in normal use.
+BN_HOOK = None
+
+
+def bn(x, W, p, eps, channel_dim=0, mask=None):
+    """Eval-mode BatchNorm on any layout whose channel axis is `channel_dim` (mask: active sites of a sparse map)."""
+    if BN_HOOK is not None:
+        BN_HOOK(W, p, x, channel_dim, mask)
     shape = [1] * x.dim()
     shape[channel_dim] = -1
     mean = W[p + ".running_mean"].view(shape)
@@ -328,7 +335,7 @@ def sparse_conv(x, W, p, stride, padding):
 
 
 def bn_sp(x, W, p, eps, relu):
-    y = x.apply(lambda d: bn(d, W, p, eps))
+    y = x.apply(lambda d: bn(d, W, p, eps, mask=x.mask))
     return y.apply(F.relu) if relu else y
 
 
@@ -567,7 +574,7 @@ def svdb(cfg, W, enc_bev, img_bev, out):
     G = Sparse(gd, mask)
     d = bn_sp(subm_conv(G, W, q + ".conv_decoder.0.0"), W, q + ".conv_decoder.0.1", 1e-3, True)
     d = bn_sp(d, W, q + ".conv_decoder.1", 1e-3, False)
-    res = Sparse(bn(f_in.dense + d.dense, W, q + ".norm_output", 1e-3, channel_dim=0), mask)
+    res = Sparse(bn(f_in.dense + d.dense, W, q + ".norm_output", 1e-3, mask=mask), mask)
     return res
 
 

@@ -1,0 +1,534 @@
+"""Generate a golden case: a synthetic frame, random weights under the official names, and every named
+intermediate of the reference forward pass, in the layout of /work/shared/golden (weights/…, inputs/…,
+expected/…), plus a sidecar JSON describing the case and its safety margins.
+
+usage: python tools/torch_reference/make_golden.py --config configs/bevdilation-tiny.json --seed 7 \\
+           --out tests/data/tiny-seed7.safetensors [--no-src-images]
+
+The weights are scaled so that every branch matters: BN running statistics are calibrated on the frame's own
+activations (then perturbed), the foreground-logit bias is placed in a gap of the logits so that a real fraction
+of cells passes the threshold, layer-scale gammas are O(1), the Mamba step sizes are in the range where the scan
+carries state across many voxels, the DCN offsets are O(1 px). Inputs are cleaned of ties (see README.md).
+"""
+
+import argparse
+import json
+import math
+import os
+import re
+import sys
+import time
+
+import numpy as np
+import torch
+from safetensors.torch import save_file
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bevdilation as bd  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+NAMES = {"bevdilation-tiny": "/work/shared/weights/names-tiny.txt", "bevdilation-nuscenes": "/work/shared/weights/names-nuscenes.txt"}
+CLASS_SIZES = {  # (l, w, h) means of a few nuScenes classes
+    "car": (4.6, 1.9, 1.7),
+    "pedestrian": (0.7, 0.7, 1.75),
+    "bicycle": (1.7, 0.6, 1.3),
+    "motorcycle": (2.1, 0.8, 1.5),
+    "barrier": (0.5, 2.5, 1.0),
+    "traffic_cone": (0.4, 0.4, 1.0),
+}
+GROUND_Z = -1.8
+EDGE_TOL = 1e-3  # voxel units
+PIX_TOL = 1e-3  # px, distance of a projected point from a rounding boundary
+DEPTH_TIE = 1e-3  # m, nearest-depth uniqueness per pixel
+FRUSTUM_TOL = 1e-5  # BEV cell units
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# scene
+
+
+def make_rig(cfg, rng):
+    """Intrinsics at source size, camera-to-ego poses; post_rot/post_tran of the test-time crop."""
+    hs, ws = cfg["camera"]["src_size_hw"]
+    n = len(cfg["camera"]["names"])
+    K, S2E = [], []
+    for c in range(n):
+        f = ws * 0.45 * (1 + 0.05 * rng.standard_normal())
+        K.append([[f, 0, ws / 2 + rng.uniform(-3, 3)], [0, f, hs / 2 + rng.uniform(-3, 3)], [0, 0, 1]])
+        yaw = 2 * math.pi * c / n + rng.uniform(-0.05, 0.05)  # front, back, ...
+        pitch = rng.uniform(-0.03, 0.03)
+        # camera axes in the ego frame: z forward, x right, y down
+        fwd = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), -math.sin(pitch)])
+        right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+        down = np.cross(fwd, right)
+        T = np.eye(4)
+        T[:3, :3] = np.stack([right, down, fwd], 1)
+        T[:3, 3] = [1.0 * math.cos(yaw) + rng.uniform(-0.1, 0.1), 0.5 * math.sin(yaw), 1.6 + rng.uniform(-0.05, 0.05)]
+        S2E.append(T)
+    K = torch.tensor(K, dtype=torch.float32)
+    S2E = torch.tensor(np.array(S2E), dtype=torch.float32)
+    _, _, _, prot, ptran = bd.test_time_aug(cfg)
+    return K, S2E, prot.expand(n, 3, 3).clone(), ptran.expand(n, 3).clone()
+
+
+def frustum_edge_count(cfg, K, S2E, prot, ptran):
+    """Frustum points within FRUSTUM_TOL cell of a BEV cell edge (float64 geometry)."""
+    dv = bd.derived(cfg)
+    cam = cfg["camera"]
+    h_in, w_in = cam["input_size_hw"]
+    D, h, w = dv["D"], dv["h"], dv["w"]
+    d0, d1, ds = cam["depth_bins"]
+    g = cam["bev_grid"]
+    lower = np.array([g["x"][0], g["y"][0], g["z"][0]])
+    interval = np.array([g["x"][2], g["y"][2], g["z"][2]])
+    dd, vv, uu = np.meshgrid(np.arange(d0, d1, ds), np.linspace(0, h_in - 1, h), np.linspace(0, w_in - 1, w), indexing="ij")
+    fr = np.stack([uu, vv, dd], -1).reshape(-1, 3)
+    bad = 0
+    for c in range(K.shape[0]):
+        q = (fr - ptran[c].double().numpy()) @ np.linalg.inv(prot[c].double().numpy()).T
+        q = np.concatenate([q[:, :2] * q[:, 2:3], q[:, 2:3]], 1)
+        T = S2E[c].double().numpy()
+        e = q @ (T[:3, :3] @ np.linalg.inv(K[c].double().numpy())).T + T[:3, 3]
+        t = (e - lower) / interval
+        dist = np.abs(t - np.round(t))
+        bad += int((dist < FRUSTUM_TOL).any(1).sum())
+    return bad
+
+
+def box_surface_points(rng, cx, cy, l, w, h, yaw, n):
+    """n points on the 4 vertical faces and the top of a box standing on the ground."""
+    pts = []
+    areas = np.array([l * h, w * h, l * h, w * h, l * w])
+    face = rng.choice(5, size=n, p=areas / areas.sum())
+    a, b = rng.uniform(-0.5, 0.5, n), rng.uniform(0, 1, n)
+    lx = np.where(face == 0, a * l, np.where(face == 1, l / 2, np.where(face == 2, a * l, np.where(face == 3, -l / 2, a * l))))
+    ly = np.where(face == 0, w / 2, np.where(face == 1, a * w, np.where(face == 2, -w / 2, np.where(face == 3, a * w, (b - 0.5) * w))))
+    lz = np.where(face == 4, h, b * h)
+    cs, sn = math.cos(yaw), math.sin(yaw)
+    x = cx + cs * lx - sn * ly
+    y = cy + sn * lx + cs * ly
+    z = GROUND_Z + lz
+    pts = np.stack([x, y, z], 1)
+    return pts
+
+
+def make_points(cfg, rng):
+    pcr = cfg["lidar"]["point_cloud_range"]
+    half = pcr[3]
+    objects = []
+    classes = list(CLASS_SIZES)
+    n_obj = int(rng.integers(4, 7))
+    while len(objects) < n_obj:
+        cls = classes[int(rng.integers(len(classes)))]
+        l, w, h = (s * rng.uniform(0.9, 1.1) for s in CLASS_SIZES[cls])
+        cx, cy = rng.uniform(-0.8 * half, 0.8 * half, 2)
+        if math.hypot(cx, cy) < 2.5 or any(math.hypot(cx - o["x"], cy - o["y"]) < 3.5 for o in objects):
+            continue
+        objects.append(dict(cls=cls, x=float(cx), y=float(cy), z=GROUND_Z, l=float(l), w=float(w), h=float(h), yaw=float(rng.uniform(-math.pi, math.pi))))
+    parts = []
+    # ground as LiDAR rings (some beyond the range), with a few occluded azimuth sectors so that part of the BEV
+    # stays empty (room for the SVDB dilation)
+    radii = [2.2, 3.4, 5.2, 7.8, 11.5, 16.0]
+    gaps = rng.uniform(-math.pi, math.pi, 3)
+    for r0 in radii:
+        n = int(90 * r0)
+        th = rng.uniform(-math.pi, math.pi, n)
+        ang = np.abs((th[:, None] - gaps[None, :] + math.pi) % (2 * math.pi) - math.pi)
+        th = th[(ang > 0.45).all(1)]
+        r = r0 + 0.05 * rng.standard_normal(len(th))
+        parts.append(np.stack([r * np.cos(th), r * np.sin(th), GROUND_Z + 0.03 * rng.standard_normal(len(th))], 1))
+    for o in objects:
+        n = int(120 * o["l"] * o["h"] + 60)
+        parts.append(box_surface_points(rng, o["x"], o["y"], o["l"], o["w"], o["h"], o["yaw"], n))
+    # a few far and high points (out of range in x/y and in z)
+    parts.append(np.stack([rng.uniform(-2 * half, 2 * half, 60), rng.uniform(-2 * half, 2 * half, 60), rng.uniform(-4, 7, 60)], 1))
+    xyz = np.concatenate(parts)
+    n = len(xyz)
+    intensity = rng.uniform(0, 255, n).round()
+    lag = rng.choice(np.arange(10) * 0.05, n)
+    pts = np.concatenate([xyz, intensity[:, None], lag[:, None]], 1).astype(np.float32)
+    pts = pts[rng.permutation(n)]
+    return torch.from_numpy(pts), objects
+
+
+def clean_points(cfg, pts, K, S2E, prot, ptran):
+    """Drop points that would make a result depend on a tie (see module docstring); returns (points, report)."""
+    lid = cfg["lidar"]
+    pcr = torch.tensor(lid["point_cloud_range"], dtype=torch.float64)
+    vs = torch.tensor(lid["voxel_size"], dtype=torch.float64)
+    rep = {}
+    t = (pts[:, :3].double() - pcr[:3]) / vs
+    near_edge = ((t - torch.round(t)).abs() < EDGE_TOL).any(1)
+    pts = pts[~near_edge]
+    rep["dropped_voxel_edge"] = int(near_edge.sum())
+    # voxel overflow: keep the first max_points of each in-range voxel
+    inside = ((pts[:, :3] > pcr[:3].float()) & (pts[:, :3] < pcr[3:].float())).all(1)
+    v = torch.floor((pts[:, :3].double() - pcr[:3]) / vs).long()
+    key = (v[:, 2] * 100000 + v[:, 1]) * 100000 + v[:, 0]
+    seen, keep = {}, torch.ones(len(pts), dtype=torch.bool)
+    for i in range(len(pts)):
+        if not inside[i]:
+            continue
+        k = int(key[i])
+        seen[k] = seen.get(k, 0) + 1
+        if seen[k] > lid["max_points_per_voxel"]:
+            keep[i] = False
+    rep["dropped_voxel_overflow"] = int((~keep).sum())
+    pts = pts[keep]
+    # depth maps: unique nearest point per pixel, no point on a rounding boundary or a depth-range bound
+    h_in, w_in = cfg["camera"]["input_size_hw"]
+    d0, d1, _ = cfg["camera"]["depth_bins"]
+    dropped_depth = 0
+    while True:
+        drop = torch.zeros(len(pts), dtype=torch.bool)
+        for c in range(K.shape[0]):
+            e2c = torch.linalg.inv(S2E[c].double())
+            pc = pts[:, :3].double() @ e2c[:3, :3].T + e2c[:3, 3]
+            u = pc @ K[c].double().T
+            uv = torch.stack([u[:, 0] / u[:, 2], u[:, 1] / u[:, 2], u[:, 2]], 1) @ prot[c].double().T + ptran[c].double()
+            frac = uv[:, :2] - torch.floor(uv[:, :2])
+            onhalf = ((frac - 0.5).abs() < PIX_TOL).any(1)
+            dep = uv[:, 2]
+            onbound = ((dep - d0).abs() < 1e-4) | ((dep - d1).abs() < 1e-4)
+            col, row = torch.round(uv[:, 0]).long(), torch.round(uv[:, 1]).long()
+            vis = (dep >= d0 - 1e-3) & (dep < d1 + 1e-3) & (col >= -1) & (col <= w_in) & (row >= -1) & (row <= h_in)
+            drop |= vis & (onhalf | onbound)
+            ok = (dep >= d0) & (dep < d1) & (col >= 0) & (col < w_in) & (row >= 0) & (row < h_in)
+            pix = torch.where(ok, row * w_in + col, torch.full_like(row, -1))
+            order = torch.argsort(dep)
+            best = {}
+            for i in order.tolist():
+                if pix[i] < 0:
+                    continue
+                pk = int(pix[i])
+                if pk in best:
+                    if dep[i] - best[pk] < DEPTH_TIE:
+                        drop[i] = True
+                else:
+                    best[pk] = float(dep[i])
+        if not drop.any():
+            break
+        dropped_depth += int(drop.sum())
+        pts = pts[~drop]
+    rep["dropped_depth_ambiguity"] = dropped_depth
+    return pts, rep
+
+
+def make_src_images(cfg, rng, n):
+    hs, ws = cfg["camera"]["src_size_hw"]
+    yy, xx = np.meshgrid(np.arange(hs), np.arange(ws), indexing="ij")
+    ims = []
+    for c in range(n):
+        ch = []
+        for k in range(3):
+            px, py, ph = rng.uniform(15, 60), rng.uniform(10, 40), rng.uniform(0, 2 * math.pi)
+            v = 127 + 55 * np.sin(2 * math.pi * xx / px + ph) + 45 * np.cos(2 * math.pi * yy / py - ph)
+            v += 25 * (((xx // 16) + (yy // 16)) % 2) * (1 if k == c % 3 else -1)
+            v = np.where(yy > hs * 0.55, v * 0.6 + 30, v)  # "ground"
+            ch.append(v)
+        im = np.stack(ch)
+        for _ in range(4):  # a few flat rectangles
+            x0, y0 = int(rng.integers(0, ws - 40)), int(rng.integers(0, hs - 30))
+            im[:, y0 : y0 + int(rng.integers(10, 30)), x0 : x0 + int(rng.integers(15, 40))] = rng.integers(0, 256, 3)[:, None, None]
+        ims.append(np.clip(np.round(im), 0, 255))
+    return torch.tensor(np.array(ims), dtype=torch.float32)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# weights
+
+
+def read_names(path):
+    out = []
+    for line in open(path):
+        k, shape, dtype = line.rstrip("\n").split("\t")
+        out.append((k, json.loads(shape), dtype))
+    return out
+
+
+def init_weights(cfg, names, rng):
+    keys = {k for k, _, _ in names}
+    W = {}
+    g = torch.Generator().manual_seed(int(rng.integers(2**31)))
+
+    def randn(*shape):
+        return torch.randn(*shape, generator=g)
+
+    def unif(lo, hi, *shape):
+        return lo + (hi - lo) * torch.rand(*shape, generator=g)
+
+    m = cfg["svdb"]["mamba"]
+    for k, shape, dtype in names:
+        pre, leaf = k.rsplit(".", 1)
+        is_bn = pre + ".running_mean" in keys
+        if dtype == "int64":
+            W[k] = torch.tensor(0, dtype=torch.int64)
+        elif leaf == "running_mean":
+            W[k] = torch.zeros(shape)
+        elif leaf == "running_var":
+            W[k] = torch.ones(shape)
+        elif is_bn and leaf == "weight":
+            W[k] = unif(0.6, 1.4, *shape)
+        elif is_bn and leaf == "bias":
+            W[k] = 0.3 * randn(*shape)
+        elif leaf in ("gamma1", "gamma2"):
+            W[k] = unif(0.3, 1.0, *shape)
+        elif leaf == "A_log":
+            W[k] = torch.log(torch.arange(1, shape[1] + 1, dtype=torch.float32)).repeat(shape[0], 1) + 0.1 * randn(*shape)
+        elif leaf == "D":
+            W[k] = 1 + 0.2 * randn(*shape)
+        elif k.endswith("dt_proj.bias"):
+            dt = torch.exp(unif(math.log(0.02), math.log(0.5), *shape))
+            W[k] = dt + torch.log(-torch.expm1(-dt))  # inverse softplus
+        elif k.endswith("add_features"):
+            W[k] = randn(*shape)
+        elif len(shape) == 1 and leaf == "weight":  # LayerNorm / RMSNorm
+            W[k] = unif(0.7, 1.3, *shape)
+        elif len(shape) == 1 and leaf == "bias":
+            W[k] = 0.1 * randn(*shape)
+        else:
+            if len(shape) == 4 and re.search(r"(img_layer\.decoder|lidar_decoder)\.\d+\.0\.weight$", k):
+                fan_in = shape[0]  # ConvTranspose2d [in,out,k,k] with kernel = stride: one tap per input channel
+            else:
+                fan_in = int(np.prod(shape[1:]))
+            gain = math.sqrt(2.0) if len(shape) > 2 else 1.0
+            W[k] = gain / math.sqrt(fan_in) * randn(*shape)
+            if k.endswith("dcn.offset.weight"):
+                W[k] *= 0.7
+    # bias of the heads' last layers: plausible boxes
+    hp = "pts_bbox_head.prediction_heads.0"
+    W[hp + ".center.1.weight"] *= 0.3
+    W[hp + ".center.1.bias"] = torch.zeros(2)
+    W[hp + ".height.1.bias"] = torch.tensor([-1.0])
+    W[hp + ".dim.1.weight"] *= 0.3
+    W[hp + ".dim.1.bias"] = torch.tensor([math.log(2.0), math.log(1.2), math.log(1.5)])
+    W[hp + ".vel.1.weight"] *= 0.3
+    for k in list(W):
+        if W[k].dtype == torch.float32:
+            W[k] = W[k].contiguous()
+    return W
+
+
+class Calibrator:
+    """BN_HOOK: running stats = batch stats of this frame, perturbed by a fixed per-key draw."""
+
+    def __init__(self, rng):
+        self.noise = {}
+        self.rng = rng
+
+    def __call__(self, W, p, x, channel_dim, mask):
+        cd = channel_dim % x.dim()
+        xc = x.movedim(cd, 0).reshape(x.shape[cd], -1)
+        if mask is not None:
+            xc = xc[:, mask.reshape(-1)]
+        if xc.shape[1] < 2:
+            return
+        mean = xc.double().mean(1)
+        var = xc.double().var(1, unbiased=False)
+        C = xc.shape[0]
+        if p not in self.noise:
+            self.noise[p] = (self.rng.standard_normal(C), self.rng.uniform(0.7, 1.4, C))
+        nm, nv = self.noise[p]
+        std = var.sqrt()
+        W.d[p + ".running_mean"] = (mean + 0.2 * std * torch.from_numpy(nm)).float()
+        W.d[p + ".running_var"] = (var * torch.from_numpy(nv) + 1e-4).float()
+
+
+def logit(p):
+    return math.log(p / (1 - p))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# margins
+
+
+def margins(cfg, out, cam_costs=None):
+    hc = cfg["head"]
+    P = hc["num_proposals"]
+    thr = logit(float(np.float32(cfg["svdb"]["fg_threshold"])))
+    lg = out["svdb.fg_logits"].double()
+    d = {}
+    d["fg_fraction"] = float(out["svdb.fg_mask"].float().mean())
+    d["fg_min_logit_margin"] = float((lg - thr).abs().min())
+    d["svdb_num_added"] = int(out["svdb.num_added"])
+    d["num_voxels"] = int(out["lidar.voxel_coords"].shape[0])
+    d["num_bev_sites_lidar"] = int(out["lidar.encoder_bev_coords"].shape[0])
+    d["num_bev_sites_svdb"] = int(out["svdb.coords"].shape[0])
+    flat = out["head.heatmap_nms_flat"].double()
+    s = torch.sort(flat, descending=True).values[: P + 1]
+    gaps = s[:-1] - s[1:]
+    d["proposal_score_min"] = float(s[P - 1])
+    d["proposal_min_gap_topP+1"] = float(gaps.min())
+    d["proposal_min_rel_gap"] = float((gaps / s[1:].clamp(min=1e-30)).min())
+    # local-max margin of every suppressible candidate that could enter the top P
+    H = torch.sigmoid(out["head.dense_heatmap"].double())
+    k = hc["nms_kernel"]
+    pad = k // 2
+    nb = torch.full_like(H, -1.0)
+    Hp = torch.nn.functional.pad(H[None], (pad, pad, pad, pad), value=-1.0)[0]
+    for dy in range(k):
+        for dx in range(k):
+            if dy == pad and dx == pad:
+                continue
+            nb = torch.maximum(nb, Hp[:, dy : dy + H.shape[1], dx : dx + H.shape[2]])
+    cand = H >= s[P - 1]
+    cand[hc["nms_skip_classes"]] = False
+    cand[:, :pad] = cand[:, -pad:] = False
+    cand[:, :, :pad] = cand[:, :, -pad:] = False
+    rel = ((H - nb).abs() / H)[cand]
+    d["nms_min_rel_margin_candidates"] = float(rel.min()) if rel.numel() else None
+    if cam_costs is not None:
+        srt = torch.sort(cam_costs, 0).values
+        d["head_camera_select_min_gap_px"] = float((srt[1] - srt[0]).min()) if cam_costs.shape[0] > 1 else None
+    b = out["head.boxes"].double()
+    r = torch.tensor(hc["post_center_range"], dtype=torch.float64)
+    m = torch.minimum(b[:, :3] - r[:3], r[3:] - b[:, :3])
+    d["post_center_range_min_margin"] = float(m.abs().min())
+    d["num_final_boxes"] = int(out["final.boxes"].shape[0])
+    return d
+
+
+def camera_costs(cfg, out, inputs):
+    """|u_x*valid - K[0,2]| per camera and proposal (as in §6.4), for the camera-selection margin."""
+    lid, hc = cfg["lidar"], cfg["head"]
+    c = out["head.res.center"]
+    cx = c[0] * hc["out_size_factor"] * lid["voxel_size"][0] + lid["point_cloud_range"][0]
+    cy = c[1] * hc["out_size_factor"] * lid["voxel_size"][1] + lid["point_cloud_range"][1]
+    pts = torch.stack([cx, cy, out["head.res.height"][0]], 1)
+    res = []
+    for k in range(inputs["intrinsics"].shape[0]):
+        e2c = torch.linalg.inv(inputs["sensor2ego"][k])
+        pc = pts @ e2c[:3, :3].T + e2c[:3, 3]
+        u = (pc / pc[:, 2:3]) @ inputs["intrinsics"][k].T
+        res.append(torch.abs(u[:, 0] * (pc[:, 2] > 0.5) - inputs["intrinsics"][k, 0, 2]))
+    return torch.stack(res)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--config", default=os.path.join(ROOT, "configs", "bevdilation-tiny.json"))
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--no-src-images", action="store_true", help="omit inputs/src_images (0.9 MB at the tiny size)")
+    ap.add_argument("--fg-fraction", type=float, default=0.3, help="wanted fraction of BEV cells over the threshold")
+    a = ap.parse_args()
+    torch.set_num_threads(2)
+    t0 = time.time()
+    cfg = bd.load_config(a.config)
+    rng = np.random.default_rng(a.seed)
+    ncam = len(cfg["camera"]["names"])
+
+    for rig_draw in range(1, 50):
+        K, S2E, prot, ptran = make_rig(cfg, rng)
+        if frustum_edge_count(cfg, K, S2E, prot, ptran) == 0:
+            break
+    pts, objects = make_points(cfg, rng)
+    n_raw = len(pts)
+    pts, cleanup = clean_points(cfg, pts, K, S2E, prot, ptran)
+    src = make_src_images(cfg, rng, ncam)
+    s, x0, y0, _, _ = bd.test_time_aug(cfg)
+    images = torch.stack([bd.warp_image(im, s, x0, y0, cfg["camera"]["input_size_hw"]) for im in src])
+    inputs = dict(
+        points=pts,
+        src_images=src,
+        images=images,
+        intrinsics=K,
+        sensor2ego=S2E,
+        post_rot=prot,
+        post_tran=ptran,
+        bda=torch.eye(4),
+        ego2global=torch.eye(4).expand(ncam, 4, 4).clone(),
+    )
+    t_scene = time.time() - t0
+
+    names = read_names(NAMES[cfg["name"]])
+    calib = {}
+    for wdraw in range(1, 20):
+        W = bd.Weights(init_weights(cfg, names, rng))
+        hook = Calibrator(rng)
+        bd.BN_HOOK = hook
+        out = bd.forward(cfg, W, inputs)
+        # foreground bias: threshold in the widest logit gap near the wanted fraction
+        lg = torch.sort(out["svdb.fg_logits"].reshape(-1).double(), descending=True).values
+        n = len(lg)
+        lo, hi = max(1, int(n * a.fg_fraction * 0.6)), min(n - 1, int(n * a.fg_fraction * 1.4))
+        gaps = lg[lo - 1 : hi - 1] - lg[lo:hi]
+        j = int(torch.argmax(gaps)) + lo  # cells [0, j) pass
+        mid = float((lg[j - 1] + lg[j]) / 2)
+        thr = logit(float(np.float32(cfg["svdb"]["fg_threshold"])))
+        W.d["pts_middle_encoder.SVDB.fg_pred.3.bias"] = W.d["pts_middle_encoder.SVDB.fg_pred.3.bias"] + (thr - mid)
+        calib["fg_gap_logit"] = float(gaps.max())
+        # recalibrate downstream with the final mask, then scale the dense heatmap logits
+        out = bd.forward(cfg, W, inputs)
+        hm = out["head.dense_heatmap"]
+        scale = 1.5 / float(hm.std())
+        hp = "pts_bbox_head.heatmap_head.1"
+        W.d[hp + ".weight"] = W.d[hp + ".weight"] * scale
+        W.d[hp + ".bias"] = W.d[hp + ".bias"] * scale - float(hm.mean()) * scale - 4.5
+        calib["heatmap_logit_scale"] = scale
+        out = bd.forward(cfg, W, inputs)  # calibrates the query heads on the final proposals
+        bd.BN_HOOK = None
+        out = bd.forward(cfg, W, inputs)
+        diag = margins(cfg, out, camera_costs(cfg, out, inputs))
+        ok = (
+            diag["fg_min_logit_margin"] > 1e-3
+            and diag["proposal_min_rel_gap"] > 1e-4
+            and (diag["nms_min_rel_margin_candidates"] or 1) > 1e-4
+            and (diag.get("head_camera_select_min_gap_px") or 1) > 1e-2
+        )
+        if ok:
+            break
+        print(f"weight draw {wdraw}: margins too small, re-drawing: {diag}")
+    t_total = time.time() - t0
+
+    tensors = {}
+    for k, v in W.d.items():
+        tensors["weights/" + k] = v.contiguous()
+    for k, v in inputs.items():
+        if k == "src_images" and a.no_src_images:
+            continue
+        tensors["inputs/" + k] = v.clone().contiguous()
+    for k, v in out.items():
+        if k == "lidar.voxel_overflow":
+            continue
+        tensors["expected/" + k] = v.clone().contiguous()
+    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
+    save_file(tensors, a.out)
+    diag["calibration"] = calib
+    diag["cleanup"] = dict(cleanup, points_raw=n_raw, points_final=len(pts))
+    diag["rig_draws"] = rig_draw
+    diag["weight_draws"] = wdraw
+    diag["voxel_overflow"] = int(out["lidar.voxel_overflow"])
+    diag["lss_frustum_points_within_1e-5_of_cell_edge"] = frustum_edge_count(cfg, K, S2E, prot, ptran)
+    diag["points_in_range"] = int(out["lidar.points_in_range"])
+    side = dict(
+        config=cfg["name"],
+        config_file=os.path.basename(a.config),
+        seed=a.seed,
+        generator="tools/torch_reference/make_golden.py",
+        description=f"synthetic frame: {len(objects)} box objects on a ground plane, {len(pts)} LiDAR points after "
+        f"ambiguity cleanup, {ncam} synthetic pattern images (src {tuple(cfg['camera']['src_size_hw'])} -> test-time "
+        f"resize/crop {tuple(cfg['camera']['input_size_hw'])}); random seeded weights with data-calibrated BN statistics",
+        objects=objects,
+        tensor_counts=dict(
+            weights=sum(k.startswith("weights/") for k in tensors),
+            inputs=sum(k.startswith("inputs/") for k in tensors),
+            expected=sum(k.startswith("expected/") for k in tensors),
+        ),
+        file_bytes=os.path.getsize(a.out),
+        timing_s=dict(scene=round(t_scene, 2), total=round(t_total, 2)),
+        torch=torch.__version__,
+        diagnostics=diag,
+        expected_keys=sorted(k[len("expected/"):] for k in tensors if k.startswith("expected/")),
+    )
+    with open(os.path.splitext(a.out)[0] + ".json", "w") as f:
+        json.dump(side, f, indent=1)
+    print(json.dumps(diag, indent=1))
+    print(f"wrote {a.out} ({os.path.getsize(a.out)} bytes) in {t_total:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -673,7 +673,7 @@ def conv1d(x, W, p):
     return W[p + ".weight"][:, :, 0] @ x + W[p + ".bias"][:, None]
 
 
-def head(cfg, W, sbdb_out, img_bev, fpn_feats, intrinsics, sensor2ego, post_rot, post_tran, out):
+def head(cfg, W, sbdb_out, img_bev, fpn_feats, intrinsics, sensor2keyego, post_rot, post_tran, out):
     hc = cfg["head"]
     dv = derived(cfg)
     X, Y = dv["X"], dv["Y"]
@@ -732,7 +732,7 @@ def head(cfg, W, sbdb_out, img_bev, fpn_feats, intrinsics, sensor2ego, post_rot,
     ncam = intrinsics.shape[0]
     cost, pix = [], []
     for c in range(ncam):
-        e2c = torch.linalg.inv(sensor2ego[c])
+        e2c = torch.linalg.inv(sensor2keyego[c])
         pc = pts @ e2c[:3, :3].T + e2c[:3, 3]
         valid = pc[:, 2] > 0.5
         u = (pc / pc[:, 2:3]) @ intrinsics[c].T
@@ -843,7 +843,8 @@ def forward(cfg, weights, inputs):
 
     sb = sbdb_cascade(cfg, W, svdb_bev, img_bev, out)
     out["sbdb.out"] = sb
-    head(cfg, W, sb, img_bev, fpns, K, s2e, prot, ptran, out)
+    # the head samples the images through sensor2keyego (§1; §6.4's 'inverse(sensor2ego)' is that at identity poses)
+    head(cfg, W, sb, img_bev, fpns, K, s2k, prot, ptran, out)
     return flatten_outputs(out)
 
 

@@ -71,8 +71,28 @@ def make_rig(cfg, rng):
     return K, S2E, prot.expand(n, 3, 3).clone(), ptran.expand(n, 3).clone()
 
 
+def make_ego_poses(rng, n, motion):
+    """ego2global per camera: a random global pose for the key (first) camera, then small ego motion (up to
+    `motion` m and motion/10 rad of yaw) for the others, as between the camera timestamps of one frame."""
+    def pose(yaw, t):
+        T = np.eye(4)
+        T[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+        T[:3, 3] = t
+        return T
+
+    if motion <= 0:
+        return torch.eye(4).expand(n, 4, 4).clone()
+    yaw0, t0 = rng.uniform(-math.pi, math.pi), np.array([rng.uniform(-500, 500), rng.uniform(-500, 500), 0.0])
+    key = pose(yaw0, t0)
+    out = [key]
+    for _ in range(1, n):
+        d = pose(rng.uniform(-motion / 10, motion / 10), [rng.uniform(-motion, motion), rng.uniform(-motion, motion), 0.0])
+        out.append(key @ d)
+    return torch.tensor(np.array(out), dtype=torch.float32)
+
+
 def frustum_edge_count(cfg, K, S2E, prot, ptran):
-    """Frustum points within FRUSTUM_TOL cell of a BEV cell edge (float64 geometry)."""
+    """Frustum points within FRUSTUM_TOL cell of a BEV cell edge (float64 geometry; S2E = sensor2keyego)."""
     dv = bd.derived(cfg)
     cam = cfg["camera"]
     h_in, w_in = cam["input_size_hw"]
@@ -396,8 +416,9 @@ def camera_costs(cfg, out, inputs):
     cy = c[1] * hc["out_size_factor"] * lid["voxel_size"][1] + lid["point_cloud_range"][1]
     pts = torch.stack([cx, cy, out["head.res.height"][0]], 1)
     res = []
+    s2k = bd.sensor2keyego(inputs["sensor2ego"], inputs["ego2global"])
     for k in range(inputs["intrinsics"].shape[0]):
-        e2c = torch.linalg.inv(inputs["sensor2ego"][k])
+        e2c = torch.linalg.inv(s2k[k])
         pc = pts @ e2c[:3, :3].T + e2c[:3, 3]
         u = (pc / pc[:, 2:3]) @ inputs["intrinsics"][k].T
         res.append(torch.abs(u[:, 0] * (pc[:, 2] > 0.5) - inputs["intrinsics"][k, 0, 2]))
@@ -413,6 +434,9 @@ def main():
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--out", required=True)
     ap.add_argument("--no-src-images", action="store_true", help="omit inputs/src_images (0.9 MB at the tiny size)")
+    ap.add_argument("--ego-motion", type=float, default=0.0,
+                    help="non-identity per-camera ego2global: up to this many metres of motion between the key camera "
+                    "and the others (0: identity poses, as the shared golden)")
     ap.add_argument("--fg-fraction", type=float, default=0.3, help="wanted fraction of BEV cells over the threshold")
     a = ap.parse_args()
     torch.set_num_threads(2)
@@ -423,7 +447,9 @@ def main():
 
     for rig_draw in range(1, 50):
         K, S2E, prot, ptran = make_rig(cfg, rng)
-        if frustum_edge_count(cfg, K, S2E, prot, ptran) == 0:
+        E2G = make_ego_poses(rng, ncam, a.ego_motion)
+        S2K = bd.sensor2keyego(S2E, E2G)
+        if frustum_edge_count(cfg, K, S2K, prot, ptran) == 0:
             break
     pts, objects = make_points(cfg, rng)
     n_raw = len(pts)
@@ -440,7 +466,7 @@ def main():
         post_rot=prot,
         post_tran=ptran,
         bda=torch.eye(4),
-        ego2global=torch.eye(4).expand(ncam, 4, 4).clone(),
+        ego2global=E2G,
     )
     t_scene = time.time() - t0
 
@@ -502,7 +528,8 @@ def main():
     diag["rig_draws"] = rig_draw
     diag["weight_draws"] = wdraw
     diag["voxel_overflow"] = int(out["lidar.voxel_overflow"])
-    diag["lss_frustum_points_within_1e-5_of_cell_edge"] = frustum_edge_count(cfg, K, S2E, prot, ptran)
+    diag["lss_frustum_points_within_1e-5_of_cell_edge"] = frustum_edge_count(cfg, K, S2K, prot, ptran)
+    diag["ego_motion_m"] = a.ego_motion
     diag["points_in_range"] = int(out["lidar.points_in_range"])
     side = dict(
         config=cfg["name"],

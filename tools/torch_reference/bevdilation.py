@@ -793,9 +793,13 @@ def bilinear_zero(f, px, py):
 # the whole forward pass
 
 
-def forward(cfg, weights, inputs):
+def forward(cfg, weights, inputs, head_pose="sensor2keyego"):
     """weights: {official key: tensor}; inputs: points, images (warped RGB 0..255), intrinsics, sensor2ego,
-    post_rot, post_tran, ego2global (optional). Returns {name: tensor} as described in the module docstring."""
+    post_rot, post_tran, ego2global (optional). Returns {name: tensor} as described in the module docstring.
+    head_pose: the camera pose the head projects its proposals with: "sensor2keyego" (the original code, §1) or
+    "sensor2ego" (ARCHITECTURE §6.4's literal reading; only for showing that a case tells the two apart)."""
+    if head_pose not in ("sensor2keyego", "sensor2ego"):
+        raise ValueError(f"head_pose {head_pose!r}")
     W = weights if isinstance(weights, Weights) else Weights(weights)
     out = {}
     points = inputs["points"].float()
@@ -844,7 +848,7 @@ def forward(cfg, weights, inputs):
     sb = sbdb_cascade(cfg, W, svdb_bev, img_bev, out)
     out["sbdb.out"] = sb
     # the head samples the images through sensor2keyego (§1; §6.4's 'inverse(sensor2ego)' is that at identity poses)
-    head(cfg, W, sb, img_bev, fpns, K, s2k, prot, ptran, out)
+    head(cfg, W, sb, img_bev, fpns, K, s2k if head_pose == "sensor2keyego" else s2e, prot, ptran, out)
     return flatten_outputs(out)
 
 

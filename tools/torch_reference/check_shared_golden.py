@@ -1,8 +1,13 @@
-"""Run the reference on the shared golden case and compare at every expected/* name.
+"""Run the reference on a golden case (the shared one by default, or one from make_golden.py) and compare at every
+expected/* name.
 
 usage: python tools/torch_reference/check_shared_golden.py [--golden PATH] [--config PATH] [--tol-rel 1e-4]
+           [--readings]
 Prints one row per name: shape, max abs error, max rel error (|a-b| / max(|b|_inf, tiny)), and for integer
 tensors the number of mismatching entries. Exits non-zero when a name is missing or out of tolerance.
+Weights stored as f16/bf16 are widened to f32 (as the engine's loader does). --readings also runs the two readings
+the case should tell apart from the code's (identity ego2global; the head projecting through sensor2ego, §6.4's
+literal text) and prints how far each lands from the expected tensors.
 """
 
 import argparse
@@ -20,7 +25,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 
 def split(d):
-    w = {k[len("weights/"):]: v for k, v in d.items() if k.startswith("weights/")}
+    """(weights, inputs, expected) of a golden file; f16/bf16 weights widened to f32."""
+    w = {k[len("weights/"):]: (v.float() if v.is_floating_point() else v) for k, v in d.items() if k.startswith("weights/")}
     i = {k[len("inputs/"):]: v for k, v in d.items() if k.startswith("inputs/")}
     e = {k[len("expected/"):]: v for k, v in d.items() if k.startswith("expected/")}
     return w, i, e
@@ -39,11 +45,43 @@ def compare(got, want):
     return float(diff.max()), float(diff.max() / scale), None
 
 
+def identity_poses(inputs):
+    ncam = inputs["sensor2ego"].shape[0]
+    return dict(inputs, ego2global=torch.eye(4).expand(ncam, 4, 4).clone())
+
+
+READINGS = {
+    "identity_ego2global": lambda cfg, W, inp: bd.forward(cfg, W, identity_poses(inp)),
+    "head_through_sensor2ego": lambda cfg, W, inp: bd.forward(cfg, W, inp, head_pose="sensor2ego"),
+}
+
+
+def reading_differences(cfg, W, inputs, expected, tol_rel=1e-4):
+    """For each alternative reading: {name: max rel error (float), integer mismatch count (int) or "shape"} over the
+    expected names where the alternative's result differs from `expected` (floats: above tol_rel)."""
+    res = {}
+    for label, run in READINGS.items():
+        got = run(cfg, W, inputs)
+        diff = {}
+        for name in sorted(expected):
+            r = compare(got[name], expected[name])
+            if r is None:
+                diff[name] = "shape"
+            elif r[2] is not None:
+                if r[2]:
+                    diff[name] = r[2]
+            elif r[1] > tol_rel:
+                diff[name] = float(f"{r[1]:.3g}")
+        res[label] = diff
+    return res
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--golden", default="/work/shared/golden/tiny-seed100.safetensors")
     ap.add_argument("--config", default=os.path.join(ROOT, "configs", "bevdilation-tiny.json"))
     ap.add_argument("--tol-rel", type=float, default=1e-4)
+    ap.add_argument("--readings", action="store_true", help="also show how far the alternative pose readings land")
     a = ap.parse_args()
     torch.set_num_threads(2)
     cfg = bd.load_config(a.config)
@@ -88,6 +126,12 @@ def main():
         bad += 1
     extra = sorted(set(got) - set(exp))
     print(f"{len(exp)} names compared ({len(extra)} produced but not in the golden: {extra}), {bad} problems")
+    if a.readings:
+        for label, diff in reading_differences(cfg, W, inp, exp, a.tol_rel).items():
+            if not diff:
+                print(f"reading {label}: indistinguishable from the expected tensors (all within {a.tol_rel:g})")
+            else:
+                print(f"reading {label}: {len(diff)} names differ: {diff}")
     return 1 if bad else 0
 
 

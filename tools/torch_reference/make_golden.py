@@ -3,12 +3,15 @@ intermediate of the reference forward pass, in the layout of /work/shared/golden
 expected/…), plus a sidecar JSON describing the case and its safety margins.
 
 usage: python tools/torch_reference/make_golden.py --config configs/bevdilation-tiny.json --seed 7 \\
-           --out tests/data/tiny-seed7.safetensors [--no-src-images]
+           --out tests/data/tiny-seed7-ego.safetensors [--no-src-images] [--ego-motion 0.5] [--density 0.5] \\
+           [--weight-dtype f16]
 
 The weights are scaled so that every branch matters: BN running statistics are calibrated on the frame's own
 activations (then perturbed), the foreground-logit bias is placed in a gap of the logits so that a real fraction
 of cells passes the threshold, layer-scale gammas are O(1), the Mamba step sizes are in the range where the scan
 carries state across many voxels, the DCN offsets are O(1 px). Inputs are cleaned of ties (see README.md).
+With --weight-dtype f16 the weights are rounded to float16 as soon as they are drawn or calibrated, so the expected
+tensors are exactly f32 inference with the widened f16 weights; BN running statistics stay f32 (see README.md).
 """
 
 import argparse
@@ -25,6 +28,7 @@ from safetensors.torch import save_file
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bevdilation as bd  # noqa: E402
+from check_shared_golden import reading_differences  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 NAMES = {"bevdilation-tiny": "/work/shared/weights/names-tiny.txt", "bevdilation-nuscenes": "/work/shared/weights/names-nuscenes.txt"}
@@ -132,7 +136,7 @@ def box_surface_points(rng, cx, cy, l, w, h, yaw, n):
     return pts
 
 
-def make_points(cfg, rng):
+def make_points(cfg, rng, density=1.0):
     pcr = cfg["lidar"]["point_cloud_range"]
     half = pcr[3]
     objects = []
@@ -151,14 +155,14 @@ def make_points(cfg, rng):
     radii = [2.2, 3.4, 5.2, 7.8, 11.5, 16.0]
     gaps = rng.uniform(-math.pi, math.pi, 3)
     for r0 in radii:
-        n = int(90 * r0)
+        n = int(90 * r0 * density)
         th = rng.uniform(-math.pi, math.pi, n)
         ang = np.abs((th[:, None] - gaps[None, :] + math.pi) % (2 * math.pi) - math.pi)
         th = th[(ang > 0.45).all(1)]
         r = r0 + 0.05 * rng.standard_normal(len(th))
         parts.append(np.stack([r * np.cos(th), r * np.sin(th), GROUND_Z + 0.03 * rng.standard_normal(len(th))], 1))
     for o in objects:
-        n = int(120 * o["l"] * o["h"] + 60)
+        n = int((120 * o["l"] * o["h"] + 60) * density)
         parts.append(box_surface_points(rng, o["x"], o["y"], o["l"], o["w"], o["h"], o["yaw"], n))
     # a few far and high points (out of range in x/y and in z)
     parts.append(np.stack([rng.uniform(-2 * half, 2 * half, 60), rng.uniform(-2 * half, 2 * half, 60), rng.uniform(-4, 7, 60)], 1))
@@ -354,6 +358,29 @@ class Calibrator:
         W.d[p + ".running_var"] = (var * torch.from_numpy(nv) + 1e-4).float()
 
 
+# BN running statistics stay f32 in an f16 case: they are data-calibrated (the first LiDAR BN sees raw intensities,
+# variances ~1e3, where f16 keeps 3 significant digits), they are 1 % of the bytes, and checkpoints
+# trained in mixed precision keep them in f32 too (the file then also exercises a loader that mixes dtypes).
+F32_LEAVES = ("running_mean", "running_var")
+
+
+def keeps_f32(key):
+    return key.rsplit(".", 1)[1] in F32_LEAVES
+
+
+def round_weights(d, dtype, keys=None):
+    """Round the float weights (all, or `keys`) to the storage dtype's grid in place (values stay f32 tensors)."""
+    if dtype == torch.float32:
+        return
+    for k in keys if keys is not None else list(d):
+        v = d[k]
+        if v.is_floating_point() and not keeps_f32(k):
+            r = v.to(dtype).float()
+            if not torch.isfinite(r).all():
+                raise ValueError(f"{k}: out of {dtype} range (max |w| {float(v.abs().max()):.3g})")
+            d[k] = r
+
+
 def logit(p):
     return math.log(p / (1 - p))
 
@@ -438,6 +465,9 @@ def main():
                     help="non-identity per-camera ego2global: up to this many metres of motion between the key camera "
                     "and the others (0: identity poses, as the shared golden)")
     ap.add_argument("--fg-fraction", type=float, default=0.3, help="wanted fraction of BEV cells over the threshold")
+    ap.add_argument("--density", type=float, default=1.0, help="scale of the LiDAR point counts (ground rings, objects)")
+    ap.add_argument("--weight-dtype", choices=["f16", "f32"], default="f16",
+                    help="storage dtype of the weights (BN running statistics always f32)")
     a = ap.parse_args()
     torch.set_num_threads(2)
     t0 = time.time()
@@ -451,7 +481,7 @@ def main():
         S2K = bd.sensor2keyego(S2E, E2G)
         if frustum_edge_count(cfg, K, S2K, prot, ptran) == 0:
             break
-    pts, objects = make_points(cfg, rng)
+    pts, objects = make_points(cfg, rng, a.density)
     n_raw = len(pts)
     pts, cleanup = clean_points(cfg, pts, K, S2E, prot, ptran)
     src = make_src_images(cfg, rng, ncam)
@@ -471,9 +501,11 @@ def main():
     t_scene = time.time() - t0
 
     names = read_names(NAMES[cfg["name"]])
+    wdt = {"f16": torch.float16, "f32": torch.float32}[a.weight_dtype]
     calib = {}
     for wdraw in range(1, 20):
         W = bd.Weights(init_weights(cfg, names, rng))
+        round_weights(W.d, wdt)
         hook = Calibrator(rng)
         bd.BN_HOOK = hook
         out = bd.forward(cfg, W, inputs)
@@ -486,6 +518,7 @@ def main():
         mid = float((lg[j - 1] + lg[j]) / 2)
         thr = logit(float(np.float32(cfg["svdb"]["fg_threshold"])))
         W.d["pts_middle_encoder.SVDB.fg_pred.3.bias"] = W.d["pts_middle_encoder.SVDB.fg_pred.3.bias"] + (thr - mid)
+        round_weights(W.d, wdt, ["pts_middle_encoder.SVDB.fg_pred.3.bias"])
         calib["fg_gap_logit"] = float(gaps.max())
         # recalibrate downstream with the final mask, then scale the dense heatmap logits
         out = bd.forward(cfg, W, inputs)
@@ -494,6 +527,7 @@ def main():
         hp = "pts_bbox_head.heatmap_head.1"
         W.d[hp + ".weight"] = W.d[hp + ".weight"] * scale
         W.d[hp + ".bias"] = W.d[hp + ".bias"] * scale - float(hm.mean()) * scale - 4.5
+        round_weights(W.d, wdt, [hp + ".weight", hp + ".bias"])
         calib["heatmap_logit_scale"] = scale
         out = bd.forward(cfg, W, inputs)  # calibrates the query heads on the final proposals
         bd.BN_HOOK = None
@@ -512,7 +546,13 @@ def main():
 
     tensors = {}
     for k, v in W.d.items():
+        if v.is_floating_point() and not keeps_f32(k) and wdt != torch.float32:
+            stored = v.to(wdt)
+            assert torch.equal(stored.float(), v), f"{k} was not rounded before the forward pass"
+            v = stored
         tensors["weights/" + k] = v.contiguous()
+    # the readings this case must tell apart from the code's (README: head image sampling through sensor2keyego)
+    readings = reading_differences(cfg, W, inputs, {k: v for k, v in out.items() if k != "lidar.voxel_overflow"})
     for k, v in inputs.items():
         if k == "src_images" and a.no_src_images:
             continue
@@ -530,6 +570,30 @@ def main():
     diag["voxel_overflow"] = int(out["lidar.voxel_overflow"])
     diag["lss_frustum_points_within_1e-5_of_cell_edge"] = frustum_edge_count(cfg, K, S2K, prot, ptran)
     diag["ego_motion_m"] = a.ego_motion
+    diag["density"] = a.density
+    fw = [v for k, v in tensors.items() if k.startswith("weights/") and v.is_floating_point() and not keeps_f32(k)]
+    diag["weights"] = dict(
+        dtype=a.weight_dtype,
+        f32_kept=list(F32_LEAVES),
+        num_batches_tracked="int64 0-dim (0)",
+        max_abs=float(max(float(v.float().abs().max()) for v in fw)),
+        zeros=int(sum(int((v == 0).sum()) for v in fw)),
+        f16_subnormal=int(sum(int(((v != 0) & (v.float().abs() < 2.0**-14)).sum()) for v in fw)) if wdt == torch.float16 else 0,
+    )
+    E = E2G.double()
+    rel = [torch.linalg.inv(E[0]) @ E[i] for i in range(1, ncam)]
+    diag["ego_motion"] = dict(
+        max_translation_m=float(max((r[:3, 3].norm() for r in rel), default=0.0)),
+        max_yaw_rad=float(max((abs(math.atan2(float(r[1, 0]), float(r[0, 0]))) for r in rel), default=0.0)),
+        key_pose_translation_m=[float(x) for x in E[0, :3, 3]],
+    )
+    diag["alternative_readings"] = dict(
+        note="expected names where the alternative reading's result differs from this case's (floats: max rel error "
+        "to the tensor's max magnitude, above 1e-4; integers: mismatching entries; 'shape': different size); "
+        "identity_ego2global: ego2global replaced by identity; head_through_sensor2ego: the head projects the "
+        "proposals with inverse(sensor2ego) (ARCHITECTURE §6.4's text) instead of sensor2keyego (the code)",
+        **readings,
+    )
     diag["points_in_range"] = int(out["lidar.points_in_range"])
     side = dict(
         config=cfg["name"],
@@ -538,7 +602,10 @@ def main():
         generator="tools/torch_reference/make_golden.py",
         description=f"synthetic frame: {len(objects)} box objects on a ground plane, {len(pts)} LiDAR points after "
         f"ambiguity cleanup, {ncam} synthetic pattern images (src {tuple(cfg['camera']['src_size_hw'])} -> test-time "
-        f"resize/crop {tuple(cfg['camera']['input_size_hw'])}); random seeded weights with data-calibrated BN statistics",
+        f"resize/crop {tuple(cfg['camera']['input_size_hw'])}); random seeded weights with data-calibrated BN statistics, "
+        f"stored as {a.weight_dtype} (BN running statistics f32); "
+        + (f"per-camera ego2global up to {a.ego_motion} m / {a.ego_motion / 10} rad from the key camera's"
+           if a.ego_motion > 0 else "identity ego2global"),
         objects=objects,
         tensor_counts=dict(
             weights=sum(k.startswith("weights/") for k in tensors),

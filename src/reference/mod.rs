@@ -18,6 +18,7 @@ pub mod hash_table;
 pub mod hilbert;
 pub mod layer_norm;
 pub mod local_max;
+pub mod mamba;
 pub mod max_pool2d;
 pub mod permute;
 pub mod point_sample;

@@ -1,0 +1,598 @@
+//! The SVDB's bidirectional Mamba (ARCHITECTURE.md §4.5, the original's `Mamba_Auto_Regression`) on
+//! the GPU, composed of operators.
+//!
+//! [`MambaBlock`] is one `mamba_encoder_list.i`: mamba-ssm 1.1.2's `Block` with an RMSNorm and the
+//! fused-add-norm path, called with no residual, whose first output is `mixer(RMSNorm(x))` (the
+//! residual it also returns is dropped by the original). [`BiMamba`] runs block 0 on the
+//! Hilbert-ordered sequence and block 1 on its reversal, reverses block 1's output back and returns
+//! `LayerNorm(fwd) + LayerNorm_back(bwd)`.
+//!
+//! Kernels are prepared once for a capacity `L_max`; [`MambaBlock::set_len`] / [`BiMamba::set_len`]
+//! set the length of the following runs (the conv and scan read it from a GPU word, the row-wise
+//! kernels are re-bound to the first `L` rows, which reuses the cached pipelines).
+
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Tensor};
+use crate::model::config::{Config, MambaSizes};
+use crate::model::weights::Weights;
+use crate::ops::causal_conv1d::CausalConv1d;
+use crate::ops::elementwise::{self, Act, BinaryOp};
+use crate::ops::gemm::Linear;
+use crate::ops::layer_norm::layer_norm;
+use crate::ops::matmul::Epilogue;
+use crate::ops::permute;
+use crate::ops::rms_norm::rms_norm;
+use crate::ops::selective_scan::{ScanConfig, ScanInputs, SelectiveScan};
+use crate::ops::seq::{MatView, SeqLen};
+use crate::reference::Rng;
+
+const OP: &str = "mamba";
+
+/// The weight prefix of the SVDB's Mamba module.
+pub const SVDB_MAMBA_PREFIX: &str = "pts_middle_encoder.SVDB.mamba_autoRegression";
+
+/// The sizes of a Mamba with `d_model` channels (mamba-ssm 1.1.2: `d_inner = expand * d_model`,
+/// `dt_rank = ceil(d_model / 16)`).
+pub fn mamba_sizes(d_model: usize, expand: usize, d_state: usize, d_conv: usize) -> MambaSizes {
+    let dt_rank = d_model.div_ceil(16);
+    MambaSizes { d_model, d_inner: expand * d_model, d_state, d_conv, dt_rank, x_proj_out: dt_rank + 2 * d_state }
+}
+
+/// One block's parameters on the host, f32, in PyTorch's layouts.
+#[derive(Clone, Debug)]
+pub struct MambaParams {
+    pub sizes: MambaSizes,
+    /// RMSNorm epsilon.
+    pub eps: f32,
+    /// `norm.weight [d_model]`.
+    pub norm: Vec<f32>,
+    /// `mixer.in_proj.weight [2 d_inner, d_model]` (x rows first, then z).
+    pub in_proj: Vec<f32>,
+    /// `mixer.conv1d.weight [d_inner, 1, d_conv]` and `.bias [d_inner]`.
+    pub conv_weight: Vec<f32>,
+    pub conv_bias: Vec<f32>,
+    /// `mixer.x_proj.weight [dt_rank + 2 d_state, d_inner]` (dt, B, C rows).
+    pub x_proj: Vec<f32>,
+    /// `mixer.dt_proj.weight [d_inner, dt_rank]` and `.bias [d_inner]`.
+    pub dt_proj_weight: Vec<f32>,
+    pub dt_proj_bias: Vec<f32>,
+    /// `mixer.A_log [d_inner, d_state]`, `mixer.D [d_inner]`.
+    pub a_log: Vec<f32>,
+    pub d: Vec<f32>,
+    /// `mixer.out_proj.weight [d_model, d_inner]`.
+    pub out_proj: Vec<f32>,
+}
+
+impl MambaParams {
+    /// The (key suffix, shape) of every tensor of a block, in the order of the struct's fields.
+    fn specs(s: &MambaSizes) -> [(&'static str, Vec<usize>); 10] {
+        let (c, di, n, r) = (s.d_model, s.d_inner, s.d_state, s.dt_rank);
+        [
+            ("norm.weight", vec![c]),
+            ("mixer.in_proj.weight", vec![2 * di, c]),
+            ("mixer.conv1d.weight", vec![di, 1, s.d_conv]),
+            ("mixer.conv1d.bias", vec![di]),
+            ("mixer.x_proj.weight", vec![s.x_proj_out, di]),
+            ("mixer.dt_proj.weight", vec![di, r]),
+            ("mixer.dt_proj.bias", vec![di]),
+            ("mixer.A_log", vec![di, n]),
+            ("mixer.D", vec![di]),
+            ("mixer.out_proj.weight", vec![c, di]),
+        ]
+    }
+
+    fn fields(&self) -> [&Vec<f32>; 10] {
+        [
+            &self.norm,
+            &self.in_proj,
+            &self.conv_weight,
+            &self.conv_bias,
+            &self.x_proj,
+            &self.dt_proj_weight,
+            &self.dt_proj_bias,
+            &self.a_log,
+            &self.d,
+            &self.out_proj,
+        ]
+    }
+
+    fn from_fields(sizes: &MambaSizes, eps: f32, mut v: Vec<Vec<f32>>) -> MambaParams {
+        let mut take = || v.remove(0);
+        MambaParams {
+            sizes: sizes.clone(),
+            eps,
+            norm: take(),
+            in_proj: take(),
+            conv_weight: take(),
+            conv_bias: take(),
+            x_proj: take(),
+            dt_proj_weight: take(),
+            dt_proj_bias: take(),
+            a_log: take(),
+            d: take(),
+            out_proj: take(),
+        }
+    }
+
+    /// The block at `prefix` (e.g. `...mamba_autoRegression.mamba_encoder_list.0`): `prefix.norm.weight`
+    /// and `prefix.mixer.*`, each checked against `sizes`.
+    pub fn load(w: &Weights, prefix: &str, sizes: &MambaSizes, eps: f32) -> Result<MambaParams> {
+        let mut v = Vec::new();
+        for (suffix, shape) in MambaParams::specs(sizes) {
+            let key = format!("{prefix}.{suffix}");
+            let t = w.tensor(&key)?;
+            if t.shape != shape.as_slice() {
+                return shape_err(OP, format!("`{key}` is {:?}, the Mamba sizes {sizes:?} need {shape:?}", t.shape));
+            }
+            v.push(t.data.to_vec());
+        }
+        Ok(MambaParams::from_fields(sizes, eps, v))
+    }
+
+    /// Random parameters at the scales of mamba-ssm's initialisation: dt = softplus(bias) in
+    /// [0.001, 0.1], `A = -[1..=N]` with jitter, D near 1, projections of unit gain.
+    pub fn random(rng: &mut Rng, sizes: &MambaSizes) -> MambaParams {
+        let (c, di, n, r) = (sizes.d_model, sizes.d_inner, sizes.d_state, sizes.dt_rank);
+        let lin = |rng: &mut Rng, out: usize, inp: usize| {
+            let b = 1.0 / (inp as f32).sqrt();
+            rng.vec(out * inp, -b, b)
+        };
+        let dt_bias = (0..di)
+            .map(|_| {
+                // Inverse softplus of a log-uniform step, as `Mamba.__init__` does.
+                let dt = (rng.uniform(0.001f32.ln(), 0.1f32.ln())).exp();
+                dt + (-(-dt).exp_m1()).ln()
+            })
+            .collect();
+        let a_log = (0..di * n).map(|i| ((i % n + 1) as f32 * rng.uniform(0.8, 1.25)).ln()).collect();
+        MambaParams {
+            sizes: sizes.clone(),
+            eps: 1e-5,
+            norm: rng.vec(c, 0.5, 1.5),
+            in_proj: lin(rng, 2 * di, c),
+            conv_weight: rng.vec(di * sizes.d_conv, -0.5, 0.5),
+            conv_bias: rng.vec(di, -0.5, 0.5),
+            x_proj: lin(rng, sizes.x_proj_out, di),
+            dt_proj_weight: lin(rng, di, r),
+            dt_proj_bias: dt_bias,
+            a_log,
+            d: rng.vec(di, 0.5, 1.5),
+            out_proj: lin(rng, c, di),
+        }
+    }
+
+    /// Checks that every tensor has the element count its sizes give.
+    pub fn validate(&self) -> Result<()> {
+        let s = &self.sizes;
+        if s.d_model == 0 || s.d_inner == 0 || s.d_state == 0 || s.d_conv == 0 || s.dt_rank == 0 {
+            return shape_err(OP, format!("empty Mamba sizes {s:?}"));
+        }
+        if s.x_proj_out != s.dt_rank + 2 * s.d_state {
+            return shape_err(OP, format!("x_proj_out must be dt_rank + 2 d_state in {s:?}"));
+        }
+        for ((name, shape), v) in MambaParams::specs(s).iter().zip(self.fields()) {
+            if v.len() != shape.iter().product::<usize>() {
+                return shape_err(OP, format!("{name} has {} values, {shape:?} needs more or fewer", v.len()));
+            }
+        }
+        Ok(())
+    }
+
+    /// `A = -exp(A_log)` (in f32, as mamba-ssm computes it).
+    pub fn a(&self) -> Vec<f32> {
+        self.a_log.iter().map(|v| -v.exp()).collect()
+    }
+}
+
+/// A LayerNorm's weight and bias on the host.
+#[derive(Clone, Debug)]
+pub struct LnHost {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// The bidirectional wrapper's parameters: `mamba_encoder_list.{0,1}`, `norm`, `norm_back`.
+#[derive(Clone, Debug)]
+pub struct BiMambaParams {
+    pub fwd: MambaParams,
+    pub bwd: MambaParams,
+    pub norm: LnHost,
+    pub norm_back: LnHost,
+    /// LayerNorm epsilon (the original passes `norm_epsilon` to both kinds of norm).
+    pub eps: f32,
+}
+
+impl BiMambaParams {
+    /// The module at `prefix` (e.g. [`SVDB_MAMBA_PREFIX`]).
+    pub fn load(w: &Weights, prefix: &str, sizes: &MambaSizes, eps: f32) -> Result<BiMambaParams> {
+        let ln = |name: &str| -> Result<LnHost> {
+            let p = w.ln(&format!("{prefix}.{name}"))?;
+            if p.weight.len() != sizes.d_model || p.bias.len() != sizes.d_model {
+                return shape_err(OP, format!("`{prefix}.{name}` must hold {} channels", sizes.d_model));
+            }
+            Ok(LnHost { weight: p.weight.to_vec(), bias: p.bias.to_vec() })
+        };
+        Ok(BiMambaParams {
+            fwd: MambaParams::load(w, &format!("{prefix}.mamba_encoder_list.0"), sizes, eps)?,
+            bwd: MambaParams::load(w, &format!("{prefix}.mamba_encoder_list.1"), sizes, eps)?,
+            norm: ln("norm")?,
+            norm_back: ln("norm_back")?,
+            eps,
+        })
+    }
+
+    /// The SVDB's module with `cfg`'s sizes and epsilon.
+    pub fn from_config(w: &Weights, cfg: &Config) -> Result<BiMambaParams> {
+        BiMambaParams::load(w, SVDB_MAMBA_PREFIX, &cfg.derived.mamba, cfg.svdb.mamba.rms_norm_eps as f32)
+    }
+
+    pub fn random(rng: &mut Rng, sizes: &MambaSizes) -> BiMambaParams {
+        let c = sizes.d_model;
+        let ln = |rng: &mut Rng| LnHost { weight: rng.vec(c, 0.5, 1.5), bias: rng.vec(c, -0.5, 0.5) };
+        let (fwd, bwd) = (MambaParams::random(rng, sizes), MambaParams::random(rng, sizes));
+        BiMambaParams { norm: ln(rng), norm_back: ln(rng), fwd, bwd, eps: 1e-5 }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.fwd.validate()?;
+        self.bwd.validate()?;
+        if self.fwd.sizes != self.bwd.sizes {
+            return shape_err(OP, format!("branch sizes differ: {:?} vs {:?}", self.fwd.sizes, self.bwd.sizes));
+        }
+        let c = self.fwd.sizes.d_model;
+        for (name, ln) in [("norm", &self.norm), ("norm_back", &self.norm_back)] {
+            if ln.weight.len() != c || ln.bias.len() != c {
+                return shape_err(OP, format!("{name} must hold {c} channels"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `[rows, C]` rows of a 2-D tensor (the first `l`).
+fn rows(t: &Tensor, l: usize) -> Result<Tensor> {
+    t.view(0, &[l, t.shape()[1]])
+}
+
+/// Checks a `[capacity, c]` f32 sequence tensor.
+fn check_seq(what: &str, t: &Tensor, c: usize) -> Result<usize> {
+    match *t.shape() {
+        [l, tc] if tc == c && l > 0 && t.dtype() == DType::F32 => Ok(l),
+        _ => shape_err(OP, format!("{what} must be f32 [L_max > 0, {c}], got {:?} {:?}", t.dtype(), t.shape())),
+    }
+}
+
+/// One prepared block `output = mixer(RMSNorm(input))` over the first `len` rows of `[L_max, C]`.
+pub struct MambaBlock {
+    sizes: MambaSizes,
+    eps: f32,
+    capacity: usize,
+    len: usize,
+    input: Tensor,
+    output: Tensor,
+    /// The sequence length the conv and the scan read.
+    len_t: Tensor,
+    norm: Tensor,
+    in_proj: Linear,
+    x_proj: Linear,
+    /// `dt_proj` with its weight padded by zero columns to read x_proj's whole `[dt, B, C]` rows
+    /// (the GEMM needs contiguous rows; the zero products leave the sums exact). Its bias is fused
+    /// into the scan's softplus.
+    dt_proj: Linear,
+    out_proj: Linear,
+    normed: Tensor,
+    /// in_proj's output `[L_max, 2 d_inner]`: x then z.
+    xz: Tensor,
+    /// SiLU(conv1d(x)).
+    xc: Tensor,
+    /// x_proj's output `[L_max, dt_rank + 2N]`.
+    xdbl: Tensor,
+    delta: Tensor,
+    y: Tensor,
+    conv: CausalConv1d,
+    scan: SelectiveScan,
+    /// RMSNorm, in_proj, x_proj, dt_proj, out_proj on the first `len` rows (none for 0).
+    row_kernels: Vec<Kernel>,
+}
+
+impl MambaBlock {
+    /// Prepares the block reading `input` and writing `output` (both `[L_max, d_model]` f32; rows from
+    /// `len` on are neither read nor written), for a first length `len <= L_max`.
+    pub fn new(
+        gpu: &Gpu,
+        p: &MambaParams,
+        input: &Tensor,
+        output: &Tensor,
+        len: usize,
+        scan_config: ScanConfig,
+    ) -> Result<MambaBlock> {
+        p.validate()?;
+        let s = p.sizes.clone();
+        let (c, di, n, r, xo) = (s.d_model, s.d_inner, s.d_state, s.dt_rank, s.x_proj_out);
+        let cap = check_seq("input", input, c)?;
+        if check_seq("output", output, c)? != cap {
+            return shape_err(OP, format!("output {:?} and input {:?} differ in rows", output.shape(), input.shape()));
+        }
+        if len > cap {
+            return shape_err(OP, format!("sequence length {len} exceeds the capacity {cap}"));
+        }
+        let f32s = |shape: &[usize]| gpu.zeros(shape, DType::F32);
+        let (normed, xz, xc) = (f32s(&[cap, c])?, f32s(&[cap, 2 * di])?, f32s(&[cap, di])?);
+        let (xdbl, delta, y) = (f32s(&[cap, xo])?, f32s(&[cap, di])?, f32s(&[cap, di])?);
+        let len_t = gpu.upload(&[len as u32], &[1])?;
+        let mut dt_padded = vec![0.0f32; di * xo];
+        for (o, row) in dt_padded.chunks_mut(xo).enumerate() {
+            row[..r].copy_from_slice(&p.dt_proj_weight[o * r..][..r]);
+        }
+        let conv_w = gpu.upload(&p.conv_weight, &[di, 1, s.d_conv])?;
+        let conv_b = gpu.upload(&p.conv_bias, &[di])?;
+        let conv = CausalConv1d::new(
+            gpu,
+            MatView::columns(&xz, 0, di)?,
+            &conv_w,
+            &conv_b,
+            MatView::of(&xc)?,
+            SeqLen::Device(&len_t),
+            Act::Silu,
+        )?;
+        let a = gpu.upload(&p.a(), &[di, n])?;
+        let d_skip = gpu.upload(&p.d, &[di])?;
+        let dt_bias = gpu.upload(&p.dt_proj_bias, &[di])?;
+        let inputs = ScanInputs {
+            x: MatView::of(&xc)?,
+            delta: MatView::of(&delta)?,
+            a: &a,
+            b: MatView::columns(&xdbl, r, n)?,
+            c: MatView::columns(&xdbl, r + n, n)?,
+            d_skip: &d_skip,
+            z: Some(MatView::columns(&xz, di, di)?),
+            delta_bias: Some(&dt_bias),
+            delta_softplus: true,
+        };
+        let scan = SelectiveScan::new(gpu, &inputs, MatView::of(&y)?, SeqLen::Device(&len_t), scan_config)?;
+        let mut block = MambaBlock {
+            eps: p.eps,
+            capacity: cap,
+            len,
+            input: input.clone(),
+            output: output.clone(),
+            len_t,
+            norm: gpu.upload(&p.norm, &[c])?,
+            in_proj: Linear::new(gpu, &p.in_proj, None, 2 * di, c)?,
+            x_proj: Linear::new(gpu, &p.x_proj, None, xo, di)?,
+            dt_proj: Linear::new(gpu, &dt_padded, None, di, xo)?,
+            out_proj: Linear::new(gpu, &p.out_proj, None, c, di)?,
+            normed,
+            xz,
+            xc,
+            xdbl,
+            delta,
+            y,
+            conv,
+            scan,
+            row_kernels: Vec::new(),
+            sizes: s,
+        };
+        block.row_kernels = block.prepare_rows(gpu, len)?;
+        Ok(block)
+    }
+
+    fn prepare_rows(&self, gpu: &Gpu, l: usize) -> Result<Vec<Kernel>> {
+        if l == 0 {
+            return Ok(Vec::new());
+        }
+        let none = Epilogue::default();
+        Ok(vec![
+            rms_norm(gpu, &rows(&self.input, l)?, &self.norm, self.eps, &rows(&self.normed, l)?)?,
+            self.in_proj.kernel(gpu, &rows(&self.normed, l)?, &rows(&self.xz, l)?, &none)?,
+            self.x_proj.kernel(gpu, &rows(&self.xc, l)?, &rows(&self.xdbl, l)?, &none)?,
+            self.dt_proj.kernel(gpu, &rows(&self.xdbl, l)?, &rows(&self.delta, l)?, &none)?,
+            self.out_proj.kernel(gpu, &rows(&self.y, l)?, &rows(&self.output, l)?, &none)?,
+        ])
+    }
+
+    /// Sets the sequence length of the following runs (at most the capacity).
+    pub fn set_len(&mut self, gpu: &Gpu, l: usize) -> Result<()> {
+        if l > self.capacity {
+            return shape_err(OP, format!("sequence length {l} exceeds the capacity {}", self.capacity));
+        }
+        self.row_kernels = self.prepare_rows(gpu, l)?;
+        gpu.write(&self.len_t, &[l as u32])?;
+        self.len = l;
+        Ok(())
+    }
+
+    /// The kernels of one run, in order, each with the stage it belongs to (none for length 0).
+    pub fn stages(&self) -> Vec<(&'static str, &Kernel)> {
+        if self.len == 0 {
+            return Vec::new();
+        }
+        let k = &self.row_kernels;
+        let [s0, s1, s2] = self.scan.kernels();
+        vec![
+            ("rms_norm", &k[0]),
+            ("in_proj", &k[1]),
+            ("conv1d+silu", self.conv.kernel()),
+            ("x_proj", &k[2]),
+            ("dt_proj", &k[3]),
+            ("scan", s0),
+            ("scan", s1),
+            ("scan", s2),
+            ("out_proj", &k[4]),
+        ]
+    }
+
+    /// The kernels of one run, in order (none for length 0).
+    pub fn kernels(&self) -> Vec<&Kernel> {
+        self.stages().into_iter().map(|(_, k)| k).collect()
+    }
+
+    pub fn run(&self, gpu: &Gpu) -> Result<()> {
+        gpu.run(&self.kernels())
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    pub fn sizes(&self) -> &MambaSizes {
+        &self.sizes
+    }
+    pub fn output(&self) -> &Tensor {
+        &self.output
+    }
+}
+
+/// The prepared bidirectional module: `output = LN(fwd) + LN_back(bwd)` with `fwd = block0(F)` and
+/// `bwd = reverse(block1(reverse(F)))`, over the first `len` rows of the Hilbert-ordered `F [L_max, C]`.
+pub struct BiMamba {
+    capacity: usize,
+    len: usize,
+    eps: f32,
+    input: Tensor,
+    output: Tensor,
+    reversed: Tensor,
+    bwd_reversed: Tensor,
+    fwd_out: Tensor,
+    bwd_out: Tensor,
+    ln_fwd: Tensor,
+    ln_bwd: Tensor,
+    norm: (Tensor, Tensor),
+    norm_back: (Tensor, Tensor),
+    fwd: MambaBlock,
+    bwd: MambaBlock,
+    /// The input reversal (before the blocks); the output reversal, both LayerNorms and the sum (after).
+    pre: Vec<Kernel>,
+    post: Vec<Kernel>,
+}
+
+impl BiMamba {
+    /// Prepares the module reading `input` and writing `output` (`[L_max, d_model]` f32, distinct
+    /// buffers) for a first length `len <= L_max`.
+    pub fn new(
+        gpu: &Gpu,
+        p: &BiMambaParams,
+        input: &Tensor,
+        output: &Tensor,
+        len: usize,
+        scan_config: ScanConfig,
+    ) -> Result<BiMamba> {
+        p.validate()?;
+        let c = p.fwd.sizes.d_model;
+        let cap = check_seq("input", input, c)?;
+        if check_seq("output", output, c)? != cap {
+            return shape_err(OP, format!("output {:?} and input {:?} differ in rows", output.shape(), input.shape()));
+        }
+        if input.buffer() == output.buffer() {
+            return shape_err(OP, "input and output must be different buffers");
+        }
+        let seq = || gpu.zeros(&[cap, c], DType::F32);
+        let (reversed, bwd_reversed, fwd_out, bwd_out) = (seq()?, seq()?, seq()?, seq()?);
+        let (ln_fwd, ln_bwd) = (seq()?, seq()?);
+        let fwd = MambaBlock::new(gpu, &p.fwd, input, &fwd_out, len, scan_config)?;
+        let bwd = MambaBlock::new(gpu, &p.bwd, &reversed, &bwd_reversed, len, scan_config)?;
+        let ln =
+            |h: &LnHost| -> Result<(Tensor, Tensor)> { Ok((gpu.upload(&h.weight, &[c])?, gpu.upload(&h.bias, &[c])?)) };
+        let mut m = BiMamba {
+            capacity: cap,
+            len,
+            eps: p.eps,
+            input: input.clone(),
+            output: output.clone(),
+            reversed,
+            bwd_reversed,
+            fwd_out,
+            bwd_out,
+            ln_fwd,
+            ln_bwd,
+            norm: ln(&p.norm)?,
+            norm_back: ln(&p.norm_back)?,
+            fwd,
+            bwd,
+            pre: Vec::new(),
+            post: Vec::new(),
+        };
+        (m.pre, m.post) = m.prepare_rows(gpu, len)?;
+        Ok(m)
+    }
+
+    fn prepare_rows(&self, gpu: &Gpu, l: usize) -> Result<(Vec<Kernel>, Vec<Kernel>)> {
+        if l == 0 {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        let pre = vec![permute::reverse(gpu, &self.input, l, &self.reversed)?];
+        let (ln_f, ln_b) = (rows(&self.ln_fwd, l)?, rows(&self.ln_bwd, l)?);
+        let post = vec![
+            permute::reverse(gpu, &self.bwd_reversed, l, &self.bwd_out)?,
+            layer_norm(gpu, &rows(&self.fwd_out, l)?, &self.norm.0, &self.norm.1, self.eps, Act::None, &ln_f)?,
+            layer_norm(
+                gpu,
+                &rows(&self.bwd_out, l)?,
+                &self.norm_back.0,
+                &self.norm_back.1,
+                self.eps,
+                Act::None,
+                &ln_b,
+            )?,
+            elementwise::binary(gpu, BinaryOp::Add, Act::None, &ln_f, &ln_b, 1, &rows(&self.output, l)?)?,
+        ];
+        Ok((pre, post))
+    }
+
+    /// Sets the sequence length of the following runs (at most the capacity).
+    pub fn set_len(&mut self, gpu: &Gpu, l: usize) -> Result<()> {
+        if l > self.capacity {
+            return shape_err(OP, format!("sequence length {l} exceeds the capacity {}", self.capacity));
+        }
+        let (pre, post) = self.prepare_rows(gpu, l)?;
+        self.fwd.set_len(gpu, l)?;
+        self.bwd.set_len(gpu, l)?;
+        (self.pre, self.post, self.len) = (pre, post, l);
+        Ok(())
+    }
+
+    /// The kernels of one run, in order, each with its stage (none for length 0).
+    pub fn stages(&self) -> Vec<(&'static str, &Kernel)> {
+        let mut k: Vec<(&'static str, &Kernel)> = self.pre.iter().map(|k| ("reverse", k)).collect();
+        k.extend(self.fwd.stages());
+        k.extend(self.bwd.stages());
+        k.extend(["reverse", "layer_norm", "layer_norm", "add"].into_iter().zip(&self.post));
+        k
+    }
+
+    /// The kernels of one run, in order (none for length 0).
+    pub fn kernels(&self) -> Vec<&Kernel> {
+        self.stages().into_iter().map(|(_, k)| k).collect()
+    }
+
+    pub fn run(&self, gpu: &Gpu) -> Result<()> {
+        gpu.run(&self.kernels())
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    /// `G [L_max, C]`.
+    pub fn output(&self) -> &Tensor {
+        &self.output
+    }
+    /// The forward branch's mixer output, before its LayerNorm (`svdb.mamba_fwd` in Hilbert order).
+    pub fn fwd_output(&self) -> &Tensor {
+        &self.fwd_out
+    }
+    /// The backward branch's mixer output reversed back to the input order, before its LayerNorm.
+    pub fn bwd_output(&self) -> &Tensor {
+        &self.bwd_out
+    }
+}

@@ -57,6 +57,12 @@ fn bench(c: &mut Criterion) {
     let parts: Vec<String> =
         by_time.iter().map(|(s, ms)| format!("{s} {ms:.1} ms ({:.0}%)", 100.0 * ms / total)).collect();
     eprintln!("  profiled split (both branches, {:.1} ms in all): {}", total, parts.join(", "));
+    let cpu0 = cpu_seconds();
+    m.run(&gpu).unwrap();
+    gpu.sync().unwrap();
+    if let (Some(a), Some(b)) = (cpu0, cpu_seconds()) {
+        eprintln!("  process CPU time of one run: {:.2} s (less sensitive to other load on the machine)", b - a);
+    }
     let mut group = c.benchmark_group("mamba");
     group.throughput(Throughput::Elements(flops));
     group.bench_function(format!("bidirectional/L{L}xC{C}xN{}", sizes.d_state), |b| {
@@ -66,6 +72,14 @@ fn bench(c: &mut Criterion) {
         })
     });
     group.finish();
+}
+
+/// User + system CPU seconds of this process (Linux), to see past other processes' load.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    let ticks = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
 
 criterion_group! {

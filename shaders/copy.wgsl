@@ -3,8 +3,11 @@
 // j < len — a [C,H,W] tensor into channels [c0, c0 + C) of a [C_total,H,W] one is 1 row of C*H*W
 // elements at dst_off = c0*H*W; concatenation along axis a of [outer, A, inner] tensors is outer rows.
 // `fill`: dst[dst_off + i] = value for i < n.
-// Bindings: dst first (both entries), then src. One element per invocation, 256 per workgroup; grid
-// split over x, y, z (linear workgroup index x + nx * (y + ny * z)).
+// `transpose`: dst[dst_off + j * dst_stride + i] = src[src_off + i * src_stride + j] for i < n rows,
+// j < len columns ([C, H*W] <-> [H*W, C] between the NCHW convolutions and channels-last layers);
+// one 16x16 tile per workgroup through workgroup memory so reads and writes both run along rows.
+// Bindings: dst first (every entry), then src. copy_rows and fill: one element per invocation, 256
+// per workgroup; grid split over x, y, z (linear workgroup index x + nx * (y + ny * z)).
 
 struct Params { n: u32, len: u32, src_off: u32, src_stride: u32, dst_off: u32, dst_stride: u32, value: u32 }
 
@@ -37,4 +40,29 @@ fn fill(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         return;
     }
     dst[p.dst_off + i] = p.value;
+}
+
+// A 16x16 tile, padded to 17 columns so the transposed reads hit different banks.
+var<workgroup> tile: array<array<u32, 17>, 16>;
+
+@compute @workgroup_size(16, 16)
+fn transpose(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_id) lid: vec3<u32>) {
+    let tiles_x = (p.len + 15u) / 16u;
+    let wg = wid.x + nwg.x * (wid.y + nwg.y * wid.z);
+    // Workgroups past the last tile (the grid split rounds up) read and write nothing; no early
+    // return, so the barrier stays in uniform control flow.
+    let r0 = (wg / tiles_x) * 16u;
+    let c0 = (wg % tiles_x) * 16u;
+    let r = r0 + lid.y;
+    let c = c0 + lid.x;
+    if (r < p.n && c < p.len) {
+        tile[lid.y][lid.x] = src[p.src_off + r * p.src_stride + c];
+    }
+    workgroupBarrier();
+    let dr = c0 + lid.y;
+    let dc = r0 + lid.x;
+    if (dr < p.len && dc < p.n) {
+        dst[p.dst_off + dr * p.dst_stride + dc] = tile[lid.x][lid.y];
+    }
 }

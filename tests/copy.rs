@@ -1,9 +1,9 @@
 //! copy.wgsl against reference::copy: writing into channel ranges, concatenation along every axis,
 //! plain copies, u32/i32 tensors, fills, sizes not a multiple of the workgroup, views; bad arguments
-//! are errors. Copies move bits: the comparison is exact.
+//! are errors; transposes of tile-ragged shapes, views, both directions. Copies move bits: the comparison is exact.
 mod common;
 
-use bevdilation::ops::copy::{concat, copy, copy_into, fill};
+use bevdilation::ops::copy::{concat, copy, copy_into, fill, transpose};
 use bevdilation::reference::{copy as reference, Rng, Tol};
 use bevdilation::{DType, Kernel};
 use common::{assert_close, gpu};
@@ -116,4 +116,30 @@ fn bad_arguments_are_errors() {
     let err = copy(gpu, &empty, &empty).unwrap_err().to_string();
     assert!(err.contains("empty"), "{err}");
     assert!(fill(gpu, &empty, 0.0f32).is_err(), "empty fill");
+}
+
+#[test]
+fn transposes_ragged_tiles_and_views() {
+    let gpu = gpu();
+    let mut rng = Rng::new(7);
+    // Shapes below, at and past one 16x16 tile, and thin ones.
+    for (rows, cols) in [(1, 1), (1, 37), (29, 1), (16, 16), (17, 33), (45, 24), (256, 81)] {
+        let src = rng.vec(rows * cols, -1.0, 1.0);
+        // The source sits at an offset inside a larger buffer; the destination is a view too.
+        let big = [vec![9.0; 5], src.clone(), vec![9.0; 3]].concat();
+        let st = gpu.upload(&big, &[big.len()]).unwrap().view(5, &[rows, cols]).unwrap();
+        let dbig = gpu.upload(&vec![7.0f32; rows * cols + 10], &[rows * cols + 10]).unwrap();
+        let dt = dbig.view(6, &[cols, rows]).unwrap();
+        gpu.run(&[&transpose(gpu, &st, &dt, rows, cols).unwrap()]).unwrap();
+        let want = reference::transpose(&src, rows, cols);
+        let full = [vec![7.0; 6], want.clone(), vec![7.0; 4]].concat();
+        assert_close(gpu, &dbig, &full, EXACT, &format!("transpose {rows}x{cols} (and the guards)"));
+        // And back.
+        let back = gpu.zeros(&[rows, cols], DType::F32).unwrap();
+        gpu.run(&[&transpose(gpu, &dt, &back, cols, rows).unwrap()]).unwrap();
+        assert_close(gpu, &back, &src, EXACT, &format!("transpose back {cols}x{rows}"));
+    }
+    let a = gpu.zeros(&[3, 4], DType::F32).unwrap();
+    assert!(transpose(gpu, &a, &gpu.zeros(&[4, 3], DType::F32).unwrap(), 3, 5).is_err(), "rows*cols != numel");
+    assert!(transpose(gpu, &a, &a, 3, 4).is_err(), "aliasing");
 }

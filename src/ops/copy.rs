@@ -92,6 +92,26 @@ fn launch(
     gpu.kernel(format!("{OP}[{rows}x{len}]"), pipeline, &params, &[dst, src], gpu.grid(n.div_ceil(256) as u64)?)
 }
 
+/// `dst [cols, rows] = srcᵀ` for `src` read as row-major `[rows, cols]` (shapes may differ, element
+/// counts must be `rows * cols`): NCHW `[C, H*W]` to channels-last `[H*W, C]` and back.
+pub fn transpose(gpu: &Gpu, src: &Tensor, dst: &Tensor, rows: usize, cols: usize) -> Result<Kernel> {
+    check_words(&[src, dst])?;
+    check_nonempty(OP, &[src, dst])?;
+    if src.numel() != rows * cols || dst.numel() != rows * cols {
+        return shape_err(
+            OP,
+            format!("transpose of [{rows}, {cols}]: source {:?} / destination {:?}", src.shape(), dst.shape()),
+        );
+    }
+    if src.buffer() == dst.buffer() {
+        return shape_err(OP, "source and destination must be different buffers");
+    }
+    let params = [rows as u32, cols as u32, src.offset() as u32, cols as u32, dst.offset() as u32, rows as u32, 0];
+    let tiles = rows.div_ceil(16) * cols.div_ceil(16);
+    let pipeline = gpu.pipeline(&SHADER, "transpose", &[])?;
+    gpu.kernel(format!("transpose[{rows}x{cols}]"), pipeline, &params, &[dst, src], gpu.grid(tiles as u64)?)
+}
+
 /// `dst[..] = value` (the value's type must be `dst`'s, a 4-byte one).
 pub fn fill<T: Element>(gpu: &Gpu, dst: &Tensor, value: T) -> Result<Kernel> {
     if T::DTYPE != dst.dtype() || T::DTYPE.size() != 4 {

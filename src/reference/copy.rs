@@ -22,3 +22,9 @@ pub fn copy_into<T: Copy>(src: &[T], s: &[usize], dst: &mut [T], d: &[usize], ax
         }
     }
 }
+
+/// `[rows, cols]` row-major to `[cols, rows]`.
+pub fn transpose<T: Copy>(src: &[T], rows: usize, cols: usize) -> Vec<T> {
+    assert_eq!(src.len(), rows * cols);
+    (0..cols).flat_map(|j| (0..rows).map(move |i| src[i * cols + j])).collect()
+}

@@ -1,7 +1,12 @@
 //! The model: its configuration ([`config`]) and its weights ([`weights`]: the table of every tensor
-//! the engine reads and the safetensors loader).
+//! the engine reads and the safetensors loader); blocks composed of ops that load official keys from
+//! any [`params::Params`] source ([`basic_block`], [`mm_dcn`], [`sbdb`]).
 
+pub mod basic_block;
 pub mod config;
+pub mod mm_dcn;
+pub mod params;
+pub mod sbdb;
 pub mod weights;
 
 pub use config::{Config, Derived};

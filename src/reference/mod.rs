@@ -3,6 +3,7 @@
 //! They favour obviousness over speed (direct loops, f64 accumulation where sums are long) and
 //! share no code with the shaders.
 
+pub mod basic_block;
 pub mod batch_norm;
 pub mod bev_pool;
 pub mod causal_conv1d;
@@ -19,11 +20,13 @@ pub mod hilbert;
 pub mod layer_norm;
 pub mod local_max;
 pub mod max_pool2d;
+pub mod mm_dcn;
 pub mod permute;
 pub mod point_sample;
 pub mod radix_sort;
 pub mod rig;
 pub mod rms_norm;
+pub mod sbdb;
 pub mod scan;
 pub mod selective_scan;
 pub mod softmax;

@@ -10,7 +10,7 @@ mod golden;
 
 use std::path::PathBuf;
 
-use bevdilation::model::sbdb::{ImgEncoder, SbdbLayer};
+use bevdilation::model::sbdb::{ImgEncoder, Sbdb, SbdbLayer};
 use bevdilation::model::{Config, Weights};
 use bevdilation::reference::dcnv3::softmax_groups;
 use bevdilation::reference::{compare, sbdb as reference, Tol};
@@ -134,4 +134,20 @@ fn golden_sbdb_layers_reference() {
     for (l, f) in img.iter().enumerate() {
         assert_close(&f.0, &g.f32(&format!("expected/sbdb.img_feats.{l}")).0, TOL, &format!("ref img_feats.{l}"));
     }
+}
+
+#[test]
+fn golden_sbdb_cascade() {
+    let Some((g, cfg, w)) = setup() else { return };
+    let gpu = gpu();
+    let sbdb = Sbdb::load(gpu, &w, &cfg).unwrap();
+    let (lidar, _, _) = upload(gpu, &g, "expected/svdb.bev");
+    let (img, _, _) = upload(gpu, &g, "expected/img.bev");
+    let (want, shape) = g.f32("expected/sbdb.out");
+    let out = gpu.zeros(&shape, DType::F32).unwrap();
+    let run = sbdb.kernels(gpu, &lidar, &img, &out).unwrap();
+    gpu.run(&run.kernels()).unwrap();
+    let l0 = gpu.download::<f32>(&run.layer_outs[0]).unwrap();
+    assert_close(&l0, &g.f32("expected/sbdb.layer0.out").0, TOL, "cascade: sbdb.layer0.out");
+    assert_close(&gpu.download::<f32>(&out).unwrap(), &want, TOL, "cascade: sbdb.out");
 }

@@ -253,3 +253,64 @@ impl SbdbLayer {
         Ok(SbdbRun { steps, dcn: dcn_runs })
     }
 }
+
+/// The whole Cascade_SBDB (`pts_backbone`): the image encoder over the camera BEV, then every layer
+/// on the running LiDAR BEV with the encoder's level outputs as guides.
+pub struct Sbdb {
+    pub img: ImgEncoder,
+    pub layers: Vec<SbdbLayer>,
+}
+
+/// Prepared cascade kernels.
+pub struct SbdbCascadeRun {
+    pub img: ImgEncoderRun,
+    pub layers: Vec<SbdbRun>,
+    /// Every layer's output but the last (the last writes the caller's `out`).
+    pub layer_outs: Vec<Tensor>,
+}
+
+impl SbdbCascadeRun {
+    pub fn kernels(&self) -> Vec<&Kernel> {
+        let mut v = self.img.kernels();
+        for l in &self.layers {
+            v.extend(l.kernels());
+        }
+        v
+    }
+}
+
+impl Sbdb {
+    /// Loads `pts_backbone` for `cfg` (strides, layer count and DCN groups from `cfg.sbdb`).
+    pub fn load(gpu: &Gpu, p: &dyn Params, cfg: &crate::model::Config) -> Result<Sbdb> {
+        let sb = &cfg.sbdb;
+        let img = ImgEncoder::load(gpu, p, "pts_backbone.img_layers.0", &sb.strides)?;
+        let layers = (0..sb.num_layers)
+            .map(|i| SbdbLayer::load(gpu, p, &format!("pts_backbone.layers.{i}"), &sb.strides, sb.dcn_groups))
+            .collect::<Result<Vec<_>>>()?;
+        if layers.is_empty() {
+            return shape_err(OP, "no SBDB layers".to_string());
+        }
+        Ok(Sbdb { img, layers })
+    }
+
+    /// `out [C, Y, X]` (`sbdb.out`) from `lidar_bev [Cl, Y, X]` (`svdb.bev`) and `img_bev [Ci, Y, X]` (`img.bev`).
+    pub fn kernels(&self, gpu: &Gpu, lidar_bev: &Tensor, img_bev: &Tensor, out: &Tensor) -> Result<SbdbCascadeRun> {
+        let img = self.img.kernels(gpu, img_bev)?;
+        let mut layers = Vec::new();
+        let mut layer_outs = Vec::new();
+        let mut x = lidar_bev.clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            let dst = if i + 1 == self.layers.len() {
+                out.clone()
+            } else {
+                gpu.zeros(&[layer.channels, x.shape()[1], x.shape()[2]], DType::F32)?
+            };
+            layers.push(layer.kernels(gpu, &x, &img.feats, &dst)?);
+            if i + 1 < self.layers.len() {
+                layer_outs.push(dst.clone());
+            }
+            x = dst;
+        }
+        Ok(SbdbCascadeRun { img, layers, layer_outs })
+    }
+}

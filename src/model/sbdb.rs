@@ -38,7 +38,7 @@ fn load_blocks(gpu: &Gpu, p: &dyn Params, prefix: &str, stride: usize) -> Result
     Ok(blocks)
 }
 
-/// Runs `blocks` in order from `x`; the last writes `out`. Returns the passes.
+/// Appends the passes of `blocks` run in order from `x`; the last block writes `out`.
 fn chain(gpu: &Gpu, blocks: &[BasicBlock], x: &Tensor, out: &Tensor, list: &mut Vec<Passes>) -> Result<()> {
     let mut cur = x.clone();
     for (i, b) in blocks.iter().enumerate() {

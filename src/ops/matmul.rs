@@ -227,12 +227,30 @@ pub(crate) fn epilogue_kernel(
     op: &'static str,
     label: String,
     shader: &Shader,
+    constants: Vec<(&'static str, f64)>,
+    params: &[u32],
+    [a, b, out]: [&Tensor; 3],
+    epi: &Epilogue,
+    channels: usize,
+    grid: crate::gpu::Grid,
+) -> Result<Kernel> {
+    epilogue_kernel_with(gpu, op, label, shader, constants, params, [a, b, out], epi, channels, grid, &[])
+}
+
+/// [`epilogue_kernel`] with `extra` tensors bound after the epilogue's, from binding 8 on.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn epilogue_kernel_with(
+    gpu: &Gpu,
+    op: &'static str,
+    label: String,
+    shader: &Shader,
     mut constants: Vec<(&'static str, f64)>,
     params: &[u32],
     [a, b, out]: [&Tensor; 3],
     epi: &Epilogue,
     channels: usize,
     grid: crate::gpu::Grid,
+    extra: &[&Tensor],
 ) -> Result<Kernel> {
     epi.validate(op, out.numel(), channels)?;
     for (what, t) in [("a", a), ("b", b), ("out", out)] {
@@ -246,7 +264,9 @@ pub(crate) fn epilogue_kernel(
     let bias = epi.bias.as_ref().unwrap_or(&dummy);
     let res = epi.residual.as_ref().map_or(&dummy, |(r, _)| r);
     let (scale, shift) = epi.post.as_ref().map_or((&dummy, &dummy), |(s, t)| (s, t));
-    gpu.kernel(label, pipeline, params, &[a, b, out, bias, res, scale, shift], grid)
+    let mut tensors = vec![a, b, out, bias, res, scale, shift];
+    tensors.extend(extra);
+    gpu.kernel(label, pipeline, params, &tensors, grid)
 }
 
 /// u32 params must hold every index: reject tensors past 2^32 elements.

@@ -26,6 +26,7 @@ pub mod scan;
 pub mod selective_scan;
 pub mod seq;
 pub mod softmax;
+pub mod sparse_conv;
 pub mod upsample_nearest;
 
 mod rows;
@@ -73,6 +74,8 @@ pub fn shaders() -> Vec<Shader> {
     v.push(depth_map::SHADER);
     v.push(local_max::SHADER);
     v.push(point_sample::SHADER);
+    v.push(sparse_conv::MAP_SHADER);
+    v.extend(sparse_conv::SHADERS.both());
     v
 }
 
@@ -113,6 +116,7 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         bev_pool::self_check,
         point_sample::self_check,
         local_max::self_check,
+        sparse_conv::self_check,
     ]
 }
 

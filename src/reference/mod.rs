@@ -27,6 +27,7 @@ pub mod rms_norm;
 pub mod scan;
 pub mod selective_scan;
 pub mod softmax;
+pub mod sparse_conv;
 pub mod upsample_nearest;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.

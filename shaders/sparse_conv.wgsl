@@ -1,0 +1,57 @@
+// Sparse 3-D convolution operands for the matmul cores (output-stationary implicit GEMM, no atomics):
+// out[o, co] = sum over taps t and input channels ci of w[co, t, ci] * x[nbr[o, t], ci] (nothing where
+// nbr[o, t] is EMPTY), then the fused epilogue with channel co.
+// GEMM view: rows m = output site o (M = min(count[count_off], cap_out), read on the GPU), columns
+// n = co, k = t * cin + ci. x [cap_in, cin] at x_off (rows of the input sites), nbr [cap_out, kvol] u32
+// (the neighbour map: the input row each output reads at each tap), the weight stored transposed as
+// wt [kvol * cin, coutp] (coutp = cout rounded up to 4, zero padded) so B rows are contiguous vec4s;
+// out [cap_out, cout] at out_off. With A_VEC4 (cin a multiple of 4, x_off too) A is read as vec4s.
+
+const EMPTY: u32 = 0xFFFFFFFFu;
+
+struct Params {
+    cin: u32, cout: u32, coutp: u32, kvol: u32,
+    cap_in: u32, cap_out: u32, count_off: u32, x_off: u32,
+    out_off: u32, res_off: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read> nbr: array<u32>;
+@group(0) @binding(9) var<storage, read> count: array<u32>;
+
+fn mm_dims() -> vec4<u32> {
+    return vec4<u32>(min(count[p.count_off], p.cap_out), p.cout, p.kvol * p.cin, 1u);
+}
+
+// The input row output m reads at tap t, or EMPTY. Rows past the count hold stale (but in-range or
+// EMPTY) entries; their results are never stored.
+fn neighbour(m: u32, t: u32) -> u32 {
+    return nbr[min(min(m, p.cap_out - 1u) * p.kvol + t, arrayLength(&nbr) - 1u)];
+}
+
+fn load_a(g: u32, m: u32, k: u32) -> f32 {
+    let t = min(k / p.cin, p.kvol - 1u);
+    let j = neighbour(m, t);
+    let i = p.x_off + j * p.cin + (k - t * p.cin);
+    let v = x[min(i >> 2u, arrayLength(&x) - 1u)][i & 3u];
+    return select(0.0, v, j < p.cap_in && k < p.kvol * p.cin);
+}
+
+fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
+    let t = min(k / p.cin, p.kvol - 1u);
+    let j = neighbour(m, t);
+    let i = (p.x_off + j * p.cin + (k - t * p.cin)) >> 2u;
+    let v = x[min(i, arrayLength(&x) - 1u)];
+    return select(vec4<f32>(0.0), v, j < p.cap_in && k < p.kvol * p.cin);
+}
+
+fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {
+    let i = (k * p.coutp + n) >> 2u;
+    return select(vec4<f32>(0.0), wt[min(i, arrayLength(&wt) - 1u)], k < p.kvol * p.cin && n < p.coutp);
+}
+
+fn store(g: u32, m: u32, n: u32, v: f32) {
+    epilogue_store(m * p.cout + n, n, v);
+}

@@ -1,0 +1,492 @@
+//! Sparse 3-D convolution with spconv 2.x semantics, batch 1: submanifold (`SubMConv3d`: output sites =
+//! input sites, in their order) and strided (`SparseConv3d`: per-axis kernel, stride and padding).
+//!
+//! Two parts, as spconv's `indice_key`:
+//! - [`NeighbourMap`]: built on the GPU from the active sites (`shaders/sparse_conv_map.wgsl` on the
+//!   hash table, radix sort and compaction), it holds the output sites and, for every output site and
+//!   kernel tap, the input row it reads or [`EMPTY`]. Layers that share an active set and a kernel share
+//!   one map.
+//! - [`SparseConv3d`]: one layer's weights; its kernel is an output-stationary implicit GEMM on the
+//!   matmul cores (`shaders/sparse_conv.wgsl`): each output row sums `W_t · x[nbr[o, t]]` over the taps,
+//!   no atomics, so results are bit-identical from run to run; the matmul epilogue fuses a folded
+//!   BatchNorm (the layer bias), ReLU and a residual.
+//!
+//! Strided output sites are in ascending order of their linearised key `(z * H + y) * W + x` (spconv 2.x
+//! also sorts its unique output keys), whatever the order of the inputs. Counts stay on the GPU: the
+//! input count is read from a u32 ([`Count::Device`]) and the output count is a u32 the map writes,
+//! which drives the convolution's indirect grid and any later op.
+
+use super::batch_norm::BatchNorm;
+use super::compact::Compact;
+use super::hash_table::HashTable;
+use super::matmul::{epilogue_kernel_with, idx, transpose_padded, Epilogue, MatmulCore, MatmulShaders};
+use super::radix_sort::RadixSort;
+use super::scan::CountSource;
+use super::{run_check, Check, Count, Passes};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::reference::{sparse_conv as reference, Rng};
+
+pub const MAP_SHADER: Shader =
+    Shader { name: "sparse_conv_map", parts: &[include_str!("../../shaders/sparse_conv_map.wgsl")] };
+pub const SHADERS: MatmulShaders = crate::matmul_shaders!("sparse_conv", "../../shaders/sparse_conv.wgsl");
+
+/// The neighbour map's "no input here" marker (the hash table's absent value).
+pub const EMPTY: u32 = super::hash_table::EMPTY;
+
+/// The geometry of a sparse convolution; `[z, y, x]` triples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SparseConvDesc {
+    pub kernel: [usize; 3],
+    pub stride: [usize; 3],
+    pub padding: [usize; 3],
+    /// Submanifold: stride 1, padding = kernel / 2 (odd kernels), output sites = input sites.
+    pub subm: bool,
+}
+
+impl SparseConvDesc {
+    /// `SubMConv3d` with a `k x k x k` kernel.
+    pub fn subm(k: usize) -> SparseConvDesc {
+        SparseConvDesc::subm_kernel([k; 3])
+    }
+    /// `SubMConv3d` with an odd kernel per axis.
+    pub fn subm_kernel(kernel: [usize; 3]) -> SparseConvDesc {
+        SparseConvDesc { kernel, stride: [1; 3], padding: kernel.map(|k| k / 2), subm: true }
+    }
+    /// `SparseConv3d(kernel, stride, padding)`.
+    pub fn strided(kernel: [usize; 3], stride: [usize; 3], padding: [usize; 3]) -> SparseConvDesc {
+        SparseConvDesc { kernel, stride, padding, subm: false }
+    }
+
+    /// Taps of the kernel, `kd * kh * kw`.
+    pub fn kvol(&self) -> usize {
+        self.kernel.iter().product()
+    }
+
+    /// The most outputs one input site feeds along each axis, `ceil(k / s)`.
+    fn reach(&self) -> [usize; 3] {
+        [0, 1, 2].map(|a| self.kernel[a].div_ceil(self.stride[a]))
+    }
+
+    fn validate(&self) -> Result<()> {
+        const OP: &str = "sparse_conv";
+        if self.kernel.contains(&0) || self.stride.contains(&0) {
+            return shape_err(OP, format!("kernel and stride must be positive: {self:?}"));
+        }
+        if self.subm && (self.kernel.iter().any(|k| k % 2 == 0) || self.stride != [1; 3]) {
+            return shape_err(OP, format!("a submanifold convolution needs odd kernels and stride 1: {self:?}"));
+        }
+        Ok(())
+    }
+
+    /// The output grid of an input grid `[D, H, W]`: the same for submanifold convolutions, else
+    /// `floor((D + 2P - K) / s) + 1` per axis.
+    pub fn out_shape(&self, shape: [usize; 3]) -> Result<[usize; 3]> {
+        self.validate()?;
+        if self.subm {
+            return Ok(shape);
+        }
+        let mut out = [0; 3];
+        for a in 0..3 {
+            match (shape[a] + 2 * self.padding[a]).checked_sub(self.kernel[a]) {
+                Some(r) => out[a] = r / self.stride[a] + 1,
+                None => {
+                    return shape_err("sparse_conv", format!("grid {shape:?} is smaller than the kernel of {self:?}"))
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Keys must fit u32 below [`EMPTY`] (and the radix sort's key width).
+fn key_bits(op: &'static str, shape: [usize; 3]) -> Result<u32> {
+    let volume = shape.iter().product::<usize>();
+    if volume == 0 || volume >= (1 << 31) {
+        return shape_err(op, format!("grid {shape:?} must hold 1..2^31 cells"));
+    }
+    // EMPTY's low bits (all ones) must sort after every key.
+    Ok((usize::BITS - volume.leading_zeros()).max(1))
+}
+
+/// The output sites of a convolution over an active set and the input row each output reads at each
+/// kernel tap (spconv's rulebook in output-stationary form), all on the GPU. Build it once per active
+/// set and kernel ([`NeighbourMap::kernels`]) and pass it to every layer that shares them.
+#[derive(Debug)]
+pub struct NeighbourMap {
+    desc: SparseConvDesc,
+    in_shape: [usize; 3],
+    out_shape: [usize; 3],
+    cap_in: usize,
+    cap_out: usize,
+    out_coords: Tensor,
+    counts: Tensor,
+    nbr: Tensor,
+    table: HashTable,
+    passes: Passes,
+    _scratch: Vec<Tensor>,
+    _sort: Option<(RadixSort, Compact)>,
+}
+
+impl NeighbourMap {
+    /// Prepares the map of `desc` over the sites `coords [cap_in, 4]` i32 `(0, z, y, x)` (the first
+    /// `count` rows; a device count is clamped to `cap_in`) of the grid `in_shape [D, H, W]`. Sites must
+    /// be distinct; one outside the grid or with a batch index other than 0 is counted in
+    /// [`NeighbourMap::status`] and neither feeds nor receives anything. A strided map keeps at most
+    /// `cap_out` output sites (default: every one possible, `cap_in * prod(ceil(k / s))` or the grid's
+    /// volume) and counts the rest in [`NeighbourMap::dropped`].
+    pub fn new(
+        gpu: &Gpu,
+        desc: SparseConvDesc,
+        coords: &Tensor,
+        count: Count,
+        in_shape: [usize; 3],
+        cap_out: Option<usize>,
+    ) -> Result<NeighbourMap> {
+        const OP: &str = "sparse_conv.map";
+        let out_shape = desc.out_shape(in_shape)?;
+        key_bits(OP, in_shape)?;
+        let out_bits = key_bits(OP, out_shape)?;
+        let cap_in = match (coords.dtype(), coords.shape()) {
+            (DType::I32, &[n, 4]) => n,
+            (d, s) => return shape_err(OP, format!("coords must be i32 [cap, 4], got {d:?} {s:?}")),
+        };
+        let reach = desc.reach();
+        let m = reach.iter().product::<usize>();
+        let kvol = desc.kvol();
+        let cap_out = if desc.subm {
+            if cap_out.is_some_and(|c| c != cap_in) {
+                return shape_err(OP, "a submanifold map has exactly the input's capacity");
+            }
+            cap_in
+        } else {
+            cap_out.unwrap_or((cap_in * m).min(out_shape.iter().product()))
+        };
+        idx(OP, cap_in.max(1) * m.max(kvol))?;
+        idx(OP, cap_out.max(1) * kvol)?;
+        let n_cand = cap_in * m;
+        let source = CountSource::new(gpu, OP, count, cap_in)?;
+        let count_t = source.tensor.clone();
+        let counts = gpu.zeros(&[4], DType::U32)?;
+        let out_count = counts.view(0, &[1])?;
+        let query_count = counts.view(1, &[1])?;
+        let cand_count = counts.view(3, &[1])?;
+        let params = |mode: u32, count_off: usize, coords_off: usize| -> Vec<u32> {
+            let mut p = vec![count_off, cap_in, cap_out, kvol];
+            p.extend([in_shape[0], in_shape[1], in_shape[2], coords_off]);
+            p.extend([out_shape[0], out_shape[1], out_shape[2], 0]);
+            p.extend([desc.kernel[0], desc.kernel[1], desc.kernel[2], m]);
+            p.extend([desc.stride[0], desc.stride[1], desc.stride[2], reach[1]]);
+            p.extend([desc.padding[0], desc.padding[1], desc.padding[2], reach[2]]);
+            let mut p: Vec<u32> = p.into_iter().map(|v| v as u32).collect();
+            p[11] = mode;
+            p
+        };
+        let pl = |entry: &str| gpu.pipeline(&MAP_SHADER, entry, &[]);
+        let mut scratch = Vec::new();
+        let mut list: Vec<Kernel> = Vec::new();
+
+        // The input sites' table: key -> row.
+        let in_keys = gpu.zeros(&[cap_in.max(1)], DType::U32)?;
+        let in_vals = gpu.zeros(&[cap_in.max(1)], DType::U32)?;
+        let table = HashTable::new(gpu, cap_in.max(1))?;
+        let p_in = params(0, count_t.offset(), coords.offset());
+        list.push(gpu.kernel(
+            "sparse_conv.keys",
+            pl("keys")?,
+            &p_in,
+            &[&count_t, coords, &in_keys, &in_vals],
+            source.grid(gpu, 1, 1, 256)?,
+        )?);
+        list.push(table.clear(gpu)?);
+        let in_count = match source.host {
+            Some(n) => Count::Host(n),
+            None => Count::Device(&count_t),
+        };
+        list.extend(table.insert(gpu, &in_keys, &in_vals, in_count)?.list);
+
+        let (out_coords, sort) = if desc.subm {
+            let mode = params(0, count_t.offset(), 0);
+            let k = gpu.kernel(
+                "sparse_conv.count",
+                pl("count_sites")?,
+                &mode,
+                &[&count_t, &count_t, &counts],
+                gpu.grid(1)?,
+            )?;
+            list.push(k);
+            (coords.clone(), None)
+        } else {
+            // Candidate outputs of every input, sorted; the first of each run of equal keys is an output.
+            let cand = gpu.zeros(&[n_cand.max(1)], DType::U32)?;
+            let cand_vals = gpu.zeros(&[n_cand.max(1)], DType::U32)?;
+            let flags = gpu.zeros(&[n_cand.max(1)], DType::U32)?;
+            let uniq = gpu.zeros(&[n_cand.max(1)], DType::U32)?;
+            let kept = gpu.zeros(&[1], DType::U32)?;
+            let out_coords = gpu.zeros(&[cap_out.max(1), 4], DType::I32)?;
+            let p_cand = params(2, count_t.offset(), coords.offset());
+            list.push(gpu.kernel(
+                "sparse_conv.count_candidates",
+                pl("count_sites")?,
+                &p_cand,
+                &[&count_t, &count_t, &counts],
+                gpu.grid(1)?,
+            )?);
+            list.push(gpu.kernel(
+                "sparse_conv.candidates",
+                pl("candidates")?,
+                &p_cand,
+                &[&count_t, coords, &cand],
+                source.grid(gpu, 1, m, 256)?,
+            )?);
+            let sorter = RadixSort::new(gpu, n_cand.max(1), out_bits)?;
+            let compact = Compact::new(gpu, n_cand.max(1))?;
+            let sorted = sorter.kernels(gpu, &cand, &cand_vals, Count::Device(&cand_count))?;
+            let flag = gpu.kernel(
+                "sparse_conv.unique_flags",
+                pl("unique_flags")?,
+                &p_cand,
+                &[&count_t, &cand, &flags],
+                source.grid(gpu, 1, m, 256)?,
+            )?;
+            let compacted = compact.kernels(gpu, &flags, Some(&cand), &uniq, &kept, Count::Device(&cand_count))?;
+            let p_out = params(1, count_t.offset(), 0);
+            let counted =
+                gpu.kernel("sparse_conv.count", pl("count_sites")?, &p_out, &[&count_t, &kept, &counts], gpu.grid(1)?)?;
+            let outs = CountSource::new(gpu, OP, Count::Device(&out_count), cap_out)?;
+            let decode = gpu.kernel(
+                "sparse_conv.decode",
+                pl("decode")?,
+                &params(1, 0, 0),
+                &[&out_count, &uniq, &out_coords],
+                outs.grid(gpu, 1, 1, 256)?,
+            )?;
+            let decode = outs.finish(gpu, vec![decode])?;
+            // Stage the sort and compaction passes in order after the candidates.
+            list.extend(sorted.list);
+            list.push(flag);
+            list.extend(compacted.list);
+            list.push(counted);
+            list.extend(decode.list);
+            scratch.extend([cand, cand_vals, flags, uniq, kept]);
+            (out_coords, Some((sorter, compact)))
+        };
+        // Which input row each output reads at each tap: the keys it looks at, then the table.
+        let nbr = gpu.zeros(&[cap_out.max(1), kvol], DType::U32)?;
+        let queries = gpu.zeros(&[cap_out.max(1) * kvol], DType::U32)?;
+        let outs = CountSource::new(gpu, OP, Count::Device(&out_count), cap_out)?;
+        let taps = gpu.kernel(
+            "sparse_conv.taps",
+            pl("taps")?,
+            &params(0, 0, out_coords.offset()),
+            &[&out_count, &out_coords, &queries],
+            outs.grid(gpu, 1, kvol, 256)?,
+        )?;
+        let taps = outs.finish(gpu, vec![taps])?;
+        let lookup = table.lookup(gpu, &queries, &nbr, Count::Device(&query_count))?;
+        list.extend(taps.list);
+        list.extend(lookup.list);
+        let passes = source.finish(gpu, list)?;
+        scratch.extend([in_keys, in_vals, queries, count_t]);
+        Ok(NeighbourMap {
+            desc,
+            in_shape,
+            out_shape,
+            cap_in,
+            cap_out,
+            out_coords,
+            counts,
+            nbr,
+            table,
+            passes,
+            _scratch: scratch,
+            _sort: sort,
+        })
+    }
+
+    /// The kernels that build the map, in order (one submission or among other kernels).
+    pub fn kernels(&self) -> Vec<&Kernel> {
+        self.passes.kernels()
+    }
+    pub fn desc(&self) -> SparseConvDesc {
+        self.desc
+    }
+    pub fn in_shape(&self) -> [usize; 3] {
+        self.in_shape
+    }
+    pub fn out_shape(&self) -> [usize; 3] {
+        self.out_shape
+    }
+    pub fn cap_in(&self) -> usize {
+        self.cap_in
+    }
+    pub fn cap_out(&self) -> usize {
+        self.cap_out
+    }
+    /// The output sites `[cap_out, 4]` i32 `(0, z, y, x)`: the input coords themselves for a
+    /// submanifold map, else ascending by key.
+    pub fn out_coords(&self) -> &Tensor {
+        &self.out_coords
+    }
+    /// One u32: the number of output sites (drives [`Count::Device`] of later ops).
+    pub fn out_count(&self) -> Tensor {
+        self.counts.view(0, &[1]).expect("counts holds 4 u32")
+    }
+    /// One u32: strided output sites dropped past `cap_out` (0 for submanifold maps).
+    pub fn dropped(&self) -> Tensor {
+        self.counts.view(2, &[1]).expect("counts holds 4 u32")
+    }
+    /// One u32: input sites outside the grid or in another batch (the table's skipped keys).
+    pub fn status(&self) -> &Tensor {
+        self.table.status()
+    }
+    /// `[cap_out, kvol]` u32: the input row output `o` reads at tap `t = (tz * kh + ty) * kw + tx`, or [`EMPTY`].
+    pub fn neighbours(&self) -> &Tensor {
+        &self.nbr
+    }
+}
+
+/// One sparse convolution layer: its geometry and weights on the GPU in the layout its kernel reads.
+#[derive(Debug)]
+pub struct SparseConv3d {
+    pub desc: SparseConvDesc,
+    pub cin: usize,
+    pub cout: usize,
+    weight: Tensor,
+    bias: Option<Tensor>,
+    core: MatmulCore,
+}
+
+impl SparseConv3d {
+    /// `weight` in spconv 2.x's `[cout, kd, kh, kw, cin]` layout, an optional `bias` `[cout]`, and an
+    /// optional BatchNorm folded into both (`y = bn(conv(x) + bias)`).
+    pub fn new(
+        gpu: &Gpu,
+        desc: SparseConvDesc,
+        cin: usize,
+        cout: usize,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        bn: Option<&BatchNorm>,
+    ) -> Result<SparseConv3d> {
+        const OP: &str = "sparse_conv";
+        desc.validate()?;
+        let kvol = desc.kvol();
+        if cin == 0 || cout == 0 || weight.len() != cout * kvol * cin || bias.is_some_and(|b| b.len() != cout) {
+            return shape_err(
+                OP,
+                format!(
+                    "weight of {} values for [{cout}, {:?}, {cin}] (or a bias not of {cout})",
+                    weight.len(),
+                    desc.kernel
+                ),
+            );
+        }
+        let mut w = weight.to_vec();
+        let bias = match bn {
+            Some(bn) if bn.channels() != cout => {
+                return shape_err(OP, format!("batch norm of {} channels after {cout} outputs", bn.channels()))
+            }
+            Some(bn) => Some(bn.fold_into(&mut w, bias)?),
+            None => bias.map(<[f32]>::to_vec),
+        };
+        // [cout, kvol * cin] -> [kvol * cin, cout padded to 4]: B rows as vec4s.
+        let (wt, coutp) = transpose_padded(&w, cout, kvol * cin, 4);
+        Ok(SparseConv3d {
+            desc,
+            cin,
+            cout,
+            weight: gpu.upload(&wt, &[kvol * cin, coutp])?,
+            bias: bias.map(|b| gpu.upload(&b, &[cout])).transpose()?,
+            core: MatmulCore::for_gpu(gpu),
+        })
+    }
+
+    /// Forces a matmul core.
+    pub fn with_core(mut self, core: MatmulCore) -> SparseConv3d {
+        self.core = core;
+        self
+    }
+
+    /// `out [cap_out, cout] = epilogue(conv(x) + bias)` for the map's output sites (rows past its count
+    /// are left alone), `x [cap_in, cin]` the rows of the map's input sites. `epi.bias` must be unset (the
+    /// layer's own bias and folded BatchNorm go there); a residual is shaped like `out`.
+    pub fn kernels(&self, gpu: &Gpu, map: &NeighbourMap, x: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Passes> {
+        const OP: &str = "sparse_conv";
+        if map.desc != self.desc {
+            return shape_err(OP, format!("the map was built for {:?}, the layer is {:?}", map.desc, self.desc));
+        }
+        let (kvol, coutp) = (self.desc.kvol(), self.cout.next_multiple_of(4));
+        if x.dtype() != DType::F32 || x.numel() != map.cap_in * self.cin {
+            return shape_err(OP, format!("input {:?} is not [{}, {}] f32", x.shape(), map.cap_in, self.cin));
+        }
+        if out.dtype() != DType::F32 || out.numel() != map.cap_out * self.cout {
+            return shape_err(OP, format!("output {:?} is not [{}, {}] f32", out.shape(), map.cap_out, self.cout));
+        }
+        if x.buffer() == out.buffer() || epi.residual.as_ref().is_some_and(|(r, _)| r.buffer() == out.buffer()) {
+            return shape_err(OP, "the output must not share a buffer with the input or the residual");
+        }
+        if epi.bias.is_some() {
+            return shape_err(OP, "the epilogue bias is the layer's own");
+        }
+        let mut epi = epi.clone();
+        epi.bias = self.bias.clone();
+        let out_count = map.out_count();
+        let vec4 = self.cin % 4 == 0 && x.offset() % 4 == 0;
+        let params = [
+            self.cin,
+            self.cout,
+            coutp,
+            kvol,
+            map.cap_in,
+            map.cap_out,
+            out_count.offset(),
+            x.offset(),
+            out.offset(),
+            epi.res_offset(),
+        ]
+        .into_iter()
+        .map(|v| idx(OP, v))
+        .collect::<Result<Vec<u32>>>()?;
+        idx(OP, map.cap_in * self.cin + 4)?;
+        let rows = CountSource::new(gpu, OP, Count::Device(&out_count), map.cap_out)?;
+        // 64 x 64 output tiles: ceil(rows / 64) * tiles along the channels.
+        let grid = rows.grid(gpu, 64, self.cout.div_ceil(64), 1)?;
+        let label = format!("sparse_conv {:?} {}->{} ({:?})", self.desc.kernel, self.cin, self.cout, self.core);
+        let k = epilogue_kernel_with(
+            gpu,
+            OP,
+            label,
+            SHADERS.get(self.core),
+            vec![("A_VEC4", vec4 as u32 as f64)],
+            &params,
+            [x, &self.weight, out],
+            &epi,
+            self.cout,
+            grid,
+            &[map.neighbours(), &out_count],
+        )?;
+        rows.finish(gpu, vec![k])
+    }
+}
+
+/// A SubM 3x3x3 32 -> 48 over 3000 random sites of a 20 x 40 x 40 grid against the reference.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let (shape, n, cin, cout) = ([20, 40, 40], 3000, 32, 48);
+    let mut rng = Rng::new(31);
+    let coords = reference::random_sites(&mut rng, shape, n);
+    let x = rng.vec(n * cin, -1.0, 1.0);
+    let w = rng.vec(cout * 27 * cin, -1.0, 1.0);
+    let desc = SparseConvDesc::subm(3);
+    let flat: Vec<i32> = coords.iter().flatten().copied().collect();
+    let (ct, xt) = (gpu.upload(&flat, &[n, 4])?, gpu.upload(&x, &[n, cin])?);
+    let count = gpu.upload(&[n as u32], &[1])?;
+    let map = NeighbourMap::new(gpu, desc, &ct, Count::Device(&count), shape, None)?;
+    let conv = SparseConv3d::new(gpu, desc, cin, cout, &w, None, None)?;
+    let out = gpu.zeros(&[n, cout], DType::F32)?;
+    let passes = conv.kernels(gpu, &map, &xt, &out, &Epilogue::default())?;
+    let want = reference::conv(&coords, &x, cin, &coords, cout, &w, None, &desc.kernel, &desc.stride, &desc.padding);
+    let mut kernels = map.kernels();
+    kernels.extend(passes.kernels());
+    run_check(gpu, "sparse_conv subm 3x3x3 [3000] 32->48", &kernels, &out, &want, super::gemm::tolerance(27 * cin))
+}

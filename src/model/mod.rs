@@ -2,6 +2,7 @@
 //! the engine reads and the safetensors loader).
 
 pub mod config;
+pub mod sparse_encoder;
 pub mod weights;
 
 pub use config::{Config, Derived};

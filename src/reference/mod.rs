@@ -28,6 +28,7 @@ pub mod scan;
 pub mod selective_scan;
 pub mod softmax;
 pub mod sparse_conv;
+pub mod sparse_encoder;
 pub mod upsample_nearest;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.

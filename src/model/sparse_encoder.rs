@@ -1,0 +1,196 @@
+//! The LiDAR sparse encoder (`pts_middle_encoder`, ARCHITECTURE.md §3.3) on the GPU: `conv_input`
+//! (SubM 3x3x3 + BN + ReLU), per stage `basic_blocks` SparseBasicBlocks and (stages 1..n-1) a stride-2
+//! SparseConv3d + BN + ReLU, then `conv_out` (kernel (3,1,1), stride (2,1,1)) and `conv_out_to_bev`
+//! (kernel (2,1,1)), each + BN + ReLU. Every BN has eps 1e-3 and is folded into its convolution.
+//!
+//! One [`NeighbourMap`] per active set and kernel, shared by the layers that read it (spconv's
+//! `indice_key`): `conv_input` and stage 1's blocks share the input voxels' map, each stage's blocks the
+//! map of the down convolution's output. Everything is prepared once for fixed input tensors and runs
+//! without host syncs; the voxel count is read on the GPU. Strided outputs are sorted by `(z, y, x)`.
+
+use super::config::Config;
+use super::weights::Weights;
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Kernel, Tensor};
+use crate::ops::elementwise::Act;
+use crate::ops::matmul::{Epilogue, ResidualAt};
+use crate::ops::sparse_conv::{NeighbourMap, SparseConv3d, SparseConvDesc};
+use crate::ops::{Count, Passes};
+
+const BN_EPS: f32 = 1e-3;
+
+/// A sparse tensor on the GPU: the first `count[0]` rows of `coords [cap, 4]` i32 `(0, z, y, x)` and
+/// `features [cap, channels]`, on the grid `shape [D, H, W]`.
+#[derive(Clone, Debug)]
+pub struct SparseTensor {
+    pub coords: Tensor,
+    pub count: Tensor,
+    pub features: Tensor,
+    pub shape: [usize; 3],
+}
+
+/// The prepared encoder for one set of input tensors.
+#[derive(Debug)]
+pub struct SparseEncoder {
+    maps: Vec<NeighbourMap>,
+    passes: Vec<Passes>,
+    _layers: Vec<SparseConv3d>,
+    /// `conv_input`, then the output of every stage (after its down convolution), then the BEV output.
+    outputs: Vec<(String, SparseTensor)>,
+}
+
+/// The rows a strided map may keep: every output possible, within the largest storage binding.
+fn strided_cap(gpu: &Gpu, desc: &SparseConvDesc, cap_in: usize, out_shape: [usize; 3], channels: usize) -> usize {
+    let reach: usize = (0..3).map(|a| desc.kernel[a].div_ceil(desc.stride[a])).product();
+    let limit = gpu.limits().max_storage_buffer_binding_size as usize / (4 * desc.kvol().max(channels));
+    (cap_in * reach).min(out_shape.iter().product()).min(limit).max(1)
+}
+
+impl SparseEncoder {
+    /// Prepares the encoder of `cfg` with `weights` (official keys under `pts_middle_encoder`) on the
+    /// voxels `coords [cap, 4]` i32 `(0, z, y, x)` and `features [cap, point_features]`, the first `count`.
+    pub fn new(
+        gpu: &Gpu,
+        cfg: &Config,
+        weights: &Weights,
+        coords: &Tensor,
+        features: &Tensor,
+        count: Count,
+    ) -> Result<SparseEncoder> {
+        const OP: &str = "sparse_encoder";
+        let d = &cfg.derived;
+        let cap = coords.shape().first().copied().unwrap_or(0);
+        if features.shape() != [cap, cfg.lidar.point_features] {
+            return shape_err(
+                OP,
+                format!("features {:?} for {cap} voxels of {} features", features.shape(), cfg.lidar.point_features),
+            );
+        }
+        let p = "pts_middle_encoder";
+        let mut enc = SparseEncoder { maps: vec![], passes: vec![], _layers: vec![], outputs: vec![] };
+        let subm = SparseConvDesc::subm(3);
+
+        // The input voxels' map, shared by conv_input and stage 1's blocks.
+        let count_t = match count {
+            Count::Device(t) => t.clone(),
+            Count::Host(n) => gpu.upload(&[n as u32], &[1])?,
+        };
+        let map = NeighbourMap::new(gpu, subm, coords, Count::Device(&count_t), d.sparse_shape, None)?;
+        let mut x = SparseTensor {
+            coords: coords.clone(),
+            count: map.out_count(),
+            features: features.clone(),
+            shape: d.sparse_shape,
+        };
+        enc.maps.push(map);
+        x.features = enc.conv(gpu, weights, &format!("{p}.conv_input"), subm, &x, None)?;
+        enc.outputs.push(("conv_input".into(), x.clone()));
+
+        for (i, st) in d.encoder.iter().enumerate() {
+            let sp = format!("{p}.encoder_layers.encoder_layer{}", i + 1);
+            if i > 0 {
+                let map = NeighbourMap::new(gpu, subm, &x.coords, Count::Device(&x.count), x.shape, None)?;
+                enc.maps.push(map);
+            }
+            for j in 0..st.basic_blocks {
+                let b = format!("{sp}.{j}");
+                let y = enc.conv_bn(gpu, weights, &format!("{b}.conv1"), &format!("{b}.bn1"), subm, &x, None)?;
+                let mid = SparseTensor { features: y, ..x.clone() };
+                let z = enc.conv_bn(gpu, weights, &format!("{b}.conv2"), &format!("{b}.bn2"), subm, &mid, Some(&x))?;
+                x.features = z;
+            }
+            if let Some(down) = &st.down {
+                let desc = SparseConvDesc::strided([3; 3], [2; 3], down.padding_zyx);
+                x = enc.strided(gpu, weights, &format!("{sp}.{}", st.basic_blocks), desc, &x, down.channels)?;
+            }
+            enc.outputs.push((format!("encoder_layer{}", i + 1), x.clone()));
+        }
+        let c = cfg.lidar.encoder.output_channels;
+        let conv_out = SparseConvDesc::strided([3, 1, 1], [2, 1, 1], [0; 3]);
+        x = enc.strided(gpu, weights, &format!("{p}.conv_out"), conv_out, &x, c)?;
+        let to_bev = SparseConvDesc::strided([2, 1, 1], [1; 3], [0; 3]);
+        x = enc.strided(gpu, weights, &format!("{p}.conv_out_to_bev"), to_bev, &x, c)?;
+        enc.outputs.push(("encoder_bev".into(), x));
+        Ok(enc)
+    }
+
+    /// A strided convolution + BN + ReLU (`prefix.0` weight, `prefix.1` BN) to `cout` channels on a new map.
+    fn strided(
+        &mut self,
+        gpu: &Gpu,
+        weights: &Weights,
+        prefix: &str,
+        desc: SparseConvDesc,
+        x: &SparseTensor,
+        cout: usize,
+    ) -> Result<SparseTensor> {
+        let out_shape = desc.out_shape(x.shape)?;
+        let cap_in = x.coords.shape()[0];
+        let cap_out = strided_cap(gpu, &desc, cap_in, out_shape, cout);
+        let map = NeighbourMap::new(gpu, desc, &x.coords, Count::Device(&x.count), x.shape, Some(cap_out))?;
+        let (coords, count) = (map.out_coords().clone(), map.out_count());
+        self.maps.push(map);
+        let features = self.conv(gpu, weights, prefix, desc, x, None)?;
+        Ok(SparseTensor { coords, count, features, shape: out_shape })
+    }
+
+    /// `prefix.0` (conv weight) + `prefix.1` (BN) + ReLU on the last map.
+    fn conv(
+        &mut self,
+        gpu: &Gpu,
+        weights: &Weights,
+        prefix: &str,
+        desc: SparseConvDesc,
+        x: &SparseTensor,
+        residual: Option<&SparseTensor>,
+    ) -> Result<Tensor> {
+        self.conv_bn(gpu, weights, &format!("{prefix}.0"), &format!("{prefix}.1"), desc, x, residual)
+    }
+
+    /// Convolution `conv` (weight `[cout, kd, kh, kw, cin]`) + BN `bn` (+ residual) + ReLU on the last map.
+    #[allow(clippy::too_many_arguments)]
+    fn conv_bn(
+        &mut self,
+        gpu: &Gpu,
+        weights: &Weights,
+        conv: &str,
+        bn: &str,
+        desc: SparseConvDesc,
+        x: &SparseTensor,
+        residual: Option<&SparseTensor>,
+    ) -> Result<Tensor> {
+        let key = format!("{conv}.weight");
+        let (w, shape) = (weights.get(&key)?, weights.shape(&key)?);
+        let (cout, cin) = (shape[0], shape[shape.len() - 1]);
+        let bn = weights.bn(bn)?.batch_norm(BN_EPS)?;
+        let layer = SparseConv3d::new(gpu, desc, cin, cout, w, None, Some(&bn))?;
+        let map = self.maps.last().expect("a map precedes every layer");
+        let out = gpu.zeros(&[map.cap_out(), cout], DType::F32)?;
+        let mut epi = Epilogue::act(Act::Relu);
+        if let Some(r) = residual {
+            epi = epi.with_residual(&r.features, ResidualAt::BeforeAct);
+        }
+        self.passes.push(layer.kernels(gpu, map, &x.features, &out, &epi)?);
+        self._layers.push(layer);
+        Ok(out)
+    }
+
+    /// Every kernel in order: maps and layers interleaved (one submission).
+    pub fn kernels(&self) -> Vec<&Kernel> {
+        // Maps are built right before the first layer that reads them; building all of them first
+        // is equivalent (a map depends only on the coordinates and counts of earlier maps).
+        let mut ks: Vec<&Kernel> = self.maps.iter().flat_map(|m| m.kernels()).collect();
+        ks.extend(self.passes.iter().flat_map(|p| p.kernels()));
+        ks
+    }
+
+    /// The named outputs: `conv_input`, `encoder_layer1..n`, `encoder_bev`.
+    pub fn outputs(&self) -> &[(String, SparseTensor)] {
+        &self.outputs
+    }
+
+    /// One u32 per strided map: output sites dropped past its capacity (all 0 in a sound frame).
+    pub fn dropped(&self) -> Vec<Tensor> {
+        self.maps.iter().filter(|m| !m.desc().subm).map(|m| m.dropped()).collect()
+    }
+}

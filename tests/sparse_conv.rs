@@ -189,7 +189,7 @@ fn empty_set_writes_nothing() {
     for desc in [SparseConvDesc::subm(3), SparseConvDesc::strided([3; 3], [2; 3], [1; 3])] {
         let map = NeighbourMap::new(gpu, desc, &ct, Count::Device(&nt), [4, 5, 6], None).unwrap();
         let conv = SparseConv3d::new(gpu, desc, 4, 4, &vec![1.0; 4 * 27 * 4], None, None).unwrap();
-        let x = gpu.upload(&vec![1.0f32; 5 * 4], &[5, 4]).unwrap();
+        let x = gpu.upload(&[1.0f32; 5 * 4], &[5, 4]).unwrap();
         let sentinel = vec![7.0f32; map.cap_out() * 4];
         let out = gpu.upload(&sentinel, &[map.cap_out(), 4]).unwrap();
         let passes = conv.kernels(gpu, &map, &x, &out, &Epilogue::act(Act::Relu)).unwrap();

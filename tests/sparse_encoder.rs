@@ -27,7 +27,7 @@ fn golden_tiny_encoder() {
     // Spare rows past the count must not matter.
     let cap = cs[0] + 5;
     let mut c_pad = coords.clone();
-    c_pad.extend((0..5 * 4).map(|i| (i % 3) as i32));
+    c_pad.extend((0..5 * 4).map(|i| i % 3));
     let mut f_pad = feats.clone();
     f_pad.extend(vec![9.0; 5 * fs[1]]);
     let ct = gpu.upload(&c_pad, &[cap, 4]).unwrap();

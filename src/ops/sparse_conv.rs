@@ -432,7 +432,7 @@ impl SparseConv3d {
         let mut epi = epi.clone();
         epi.bias = self.bias.clone();
         let out_count = map.out_count();
-        let vec4 = self.cin % 4 == 0 && x.offset() % 4 == 0;
+        let vec4 = self.cin.is_multiple_of(4) && x.offset().is_multiple_of(4);
         let params = [
             self.cin,
             self.cout,

@@ -89,14 +89,11 @@ pub fn conv(
     out
 }
 
+/// An eval-mode BatchNorm: `(weight, bias, running_mean, running_var, eps)`.
+pub type BnRef<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32], f32);
+
 /// Eval-mode BatchNorm per channel of `[rows, c]`, then `+ residual` (optional), then ReLU (optional).
-pub fn bn_residual_relu(
-    v: &[f32],
-    c: usize,
-    bn: Option<(&[f32], &[f32], &[f32], &[f32], f32)>,
-    residual: Option<&[f32]>,
-    relu: bool,
-) -> Vec<f32> {
+pub fn bn_residual_relu(v: &[f32], c: usize, bn: Option<BnRef>, residual: Option<&[f32]>, relu: bool) -> Vec<f32> {
     v.iter()
         .enumerate()
         .map(|(i, &x)| {

@@ -14,7 +14,7 @@
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
 use crate::model::config::{Config, MambaSizes};
-use crate::model::weights::Weights;
+use crate::model::params::{shaped, Params};
 use crate::ops::causal_conv1d::CausalConv1d;
 use crate::ops::elementwise::{self, Act, BinaryOp};
 use crate::ops::gemm::Linear;
@@ -116,15 +116,11 @@ impl MambaParams {
 
     /// The block at `prefix` (e.g. `...mamba_autoRegression.mamba_encoder_list.0`): `prefix.norm.weight`
     /// and `prefix.mixer.*`, each checked against `sizes`.
-    pub fn load(w: &Weights, prefix: &str, sizes: &MambaSizes, eps: f32) -> Result<MambaParams> {
+    pub fn load(w: &dyn Params, prefix: &str, sizes: &MambaSizes, eps: f32) -> Result<MambaParams> {
         let mut v = Vec::new();
         for (suffix, shape) in MambaParams::specs(sizes) {
             let key = format!("{prefix}.{suffix}");
-            let t = w.tensor(&key)?;
-            if t.shape != shape.as_slice() {
-                return shape_err(OP, format!("`{key}` is {:?}, the Mamba sizes {sizes:?} need {shape:?}", t.shape));
-            }
-            v.push(t.data.to_vec());
+            v.push(shaped(w, &key, &shape)?.to_vec());
         }
         Ok(MambaParams::from_fields(sizes, eps, v))
     }
@@ -204,13 +200,10 @@ pub struct BiMambaParams {
 
 impl BiMambaParams {
     /// The module at `prefix` (e.g. [`SVDB_MAMBA_PREFIX`]).
-    pub fn load(w: &Weights, prefix: &str, sizes: &MambaSizes, eps: f32) -> Result<BiMambaParams> {
+    pub fn load(w: &dyn Params, prefix: &str, sizes: &MambaSizes, eps: f32) -> Result<BiMambaParams> {
         let ln = |name: &str| -> Result<LnHost> {
-            let p = w.ln(&format!("{prefix}.{name}"))?;
-            if p.weight.len() != sizes.d_model || p.bias.len() != sizes.d_model {
-                return shape_err(OP, format!("`{prefix}.{name}` must hold {} channels", sizes.d_model));
-            }
-            Ok(LnHost { weight: p.weight.to_vec(), bias: p.bias.to_vec() })
+            let get = |t: &str| shaped(w, &format!("{prefix}.{name}.{t}"), &[sizes.d_model]).map(<[f32]>::to_vec);
+            Ok(LnHost { weight: get("weight")?, bias: get("bias")? })
         };
         Ok(BiMambaParams {
             fwd: MambaParams::load(w, &format!("{prefix}.mamba_encoder_list.0"), sizes, eps)?,
@@ -222,7 +215,7 @@ impl BiMambaParams {
     }
 
     /// The SVDB's module with `cfg`'s sizes and epsilon.
-    pub fn from_config(w: &Weights, cfg: &Config) -> Result<BiMambaParams> {
+    pub fn from_config(w: &dyn Params, cfg: &Config) -> Result<BiMambaParams> {
         BiMambaParams::load(w, SVDB_MAMBA_PREFIX, &cfg.derived.mamba, cfg.svdb.mamba.rms_norm_eps as f32)
     }
 

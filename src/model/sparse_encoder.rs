@@ -9,7 +9,7 @@
 //! without host syncs; the voxel count is read on the GPU. Strided outputs are sorted by `(z, y, x)`.
 
 use super::config::Config;
-use super::weights::Weights;
+use super::params::{self, Params};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
 use crate::ops::elementwise::Act;
@@ -52,7 +52,7 @@ impl SparseEncoder {
     pub fn new(
         gpu: &Gpu,
         cfg: &Config,
-        weights: &Weights,
+        weights: &dyn Params,
         coords: &Tensor,
         features: &Tensor,
         count: Count,
@@ -118,7 +118,7 @@ impl SparseEncoder {
     fn strided(
         &mut self,
         gpu: &Gpu,
-        weights: &Weights,
+        weights: &dyn Params,
         prefix: &str,
         desc: SparseConvDesc,
         x: &SparseTensor,
@@ -138,7 +138,7 @@ impl SparseEncoder {
     fn conv(
         &mut self,
         gpu: &Gpu,
-        weights: &Weights,
+        weights: &dyn Params,
         prefix: &str,
         desc: SparseConvDesc,
         x: &SparseTensor,
@@ -152,7 +152,7 @@ impl SparseEncoder {
     fn conv_bn(
         &mut self,
         gpu: &Gpu,
-        weights: &Weights,
+        weights: &dyn Params,
         conv: &str,
         bn: &str,
         desc: SparseConvDesc,
@@ -160,9 +160,9 @@ impl SparseEncoder {
         residual: Option<&SparseTensor>,
     ) -> Result<Tensor> {
         let key = format!("{conv}.weight");
-        let (w, shape) = (weights.get(&key)?, weights.shape(&key)?);
+        let (shape, w) = weights.tensor(&key)?;
         let (cout, cin) = (shape[0], shape[shape.len() - 1]);
-        let bn = weights.bn(bn)?.batch_norm(BN_EPS)?;
+        let bn = params::batch_norm(weights, bn, cout, BN_EPS)?;
         let layer = SparseConv3d::new(gpu, desc, cin, cout, w, None, Some(&bn))?;
         let map = self.maps.last().expect("a map precedes every layer");
         let out = gpu.zeros(&[map.cap_out(), cout], DType::F32)?;

@@ -620,19 +620,6 @@ pub struct BnParams<'a> {
     pub running_var: &'a [f32],
 }
 
-impl BnParams<'_> {
-    /// The eval-mode BatchNorm with `eps` (checked: equal lengths, `var + eps > 0`).
-    pub fn batch_norm(&self, eps: f32) -> Result<crate::ops::batch_norm::BatchNorm> {
-        crate::ops::batch_norm::BatchNorm::new(
-            self.weight.to_vec(),
-            self.bias.to_vec(),
-            self.running_mean.to_vec(),
-            self.running_var.to_vec(),
-            eps,
-        )
-    }
-}
-
 /// A LayerNorm's `weight` and `bias`.
 #[derive(Clone, Copy, Debug)]
 pub struct LnParams<'a> {

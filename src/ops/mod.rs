@@ -27,6 +27,7 @@ pub mod selective_scan;
 pub mod seq;
 pub mod softmax;
 pub mod upsample_nearest;
+pub mod voxelize;
 
 mod rows;
 
@@ -73,6 +74,7 @@ pub fn shaders() -> Vec<Shader> {
     v.push(depth_map::SHADER);
     v.push(local_max::SHADER);
     v.push(point_sample::SHADER);
+    v.push(voxelize::SHADER);
     v
 }
 
@@ -113,6 +115,7 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         bev_pool::self_check,
         point_sample::self_check,
         local_max::self_check,
+        voxelize::self_check,
     ]
 }
 

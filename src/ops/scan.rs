@@ -148,6 +148,15 @@ impl Passes {
     pub fn kernels(&self) -> Vec<&Kernel> {
         self.list.iter().collect()
     }
+    /// The kernels of `parts`, in order, as one set of passes (keeping every part's buffers).
+    pub(crate) fn chain(parts: Vec<Passes>) -> Passes {
+        let (mut list, mut keep) = (Vec::new(), Vec::new());
+        for p in parts {
+            list.extend(p.list);
+            keep.extend(p._keep);
+        }
+        Passes { list, _keep: keep }
+    }
 }
 
 /// The subgroup size to build the workgroup scans on for a workgroup of `wg`, or `None` for the portable prelude.

@@ -28,6 +28,7 @@ pub mod scan;
 pub mod selective_scan;
 pub mod softmax;
 pub mod upsample_nearest;
+pub mod voxelize;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

@@ -3,6 +3,7 @@
 
 pub mod batch_norm;
 pub mod bev_pool;
+pub mod bev_scatter;
 pub mod causal_conv1d;
 pub mod compact;
 pub mod conv2d;
@@ -26,6 +27,7 @@ pub mod scan;
 pub mod selective_scan;
 pub mod seq;
 pub mod softmax;
+pub mod svdb_dilate;
 pub mod upsample_nearest;
 pub mod voxelize;
 
@@ -75,6 +77,8 @@ pub fn shaders() -> Vec<Shader> {
     v.push(local_max::SHADER);
     v.push(point_sample::SHADER);
     v.push(voxelize::SHADER);
+    v.push(bev_scatter::SHADER);
+    v.push(svdb_dilate::SHADER);
     v
 }
 
@@ -116,6 +120,8 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         point_sample::self_check,
         local_max::self_check,
         voxelize::self_check,
+        bev_scatter::self_check,
+        svdb_dilate::self_check,
     ]
 }
 

@@ -5,6 +5,7 @@
 
 pub mod batch_norm;
 pub mod bev_pool;
+pub mod bev_scatter;
 pub mod causal_conv1d;
 pub mod compact;
 pub mod conv2d;
@@ -27,6 +28,7 @@ pub mod rms_norm;
 pub mod scan;
 pub mod selective_scan;
 pub mod softmax;
+pub mod svdb_dilate;
 pub mod upsample_nearest;
 pub mod voxelize;
 

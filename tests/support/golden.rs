@@ -54,6 +54,13 @@ impl Golden {
         (data.chunks_exact(4).map(|b| i32::from_le_bytes(b.try_into().unwrap())).collect(), shape)
     }
 
+    /// A uint8 tensor (e.g. a mask) and its shape.
+    pub fn u8(&self, name: &str) -> (Vec<u8>, Vec<usize>) {
+        let (dtype, shape, data) = self.entry(name);
+        assert_eq!(dtype, "U8", "{name}");
+        (data.to_vec(), shape)
+    }
+
     /// The golden cameras (`inputs/intrinsics`, `sensor2ego`, `post_rot`, `post_tran`; identity ego poses).
     pub fn cameras(&self) -> Vec<bevdilation::calib::CameraCalib> {
         let (k, s) = self.f32("inputs/intrinsics");

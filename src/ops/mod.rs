@@ -28,6 +28,7 @@ pub mod selective_scan;
 pub mod seq;
 pub mod softmax;
 pub mod svdb_dilate;
+pub mod top_k;
 pub mod upsample_nearest;
 pub mod voxelize;
 
@@ -79,6 +80,7 @@ pub fn shaders() -> Vec<Shader> {
     v.push(voxelize::SHADER);
     v.push(bev_scatter::SHADER);
     v.push(svdb_dilate::SHADER);
+    v.push(top_k::SHADER);
     v
 }
 
@@ -122,6 +124,7 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         voxelize::self_check,
         bev_scatter::self_check,
         svdb_dilate::self_check,
+        top_k::self_check,
     ]
 }
 

@@ -29,6 +29,7 @@ pub mod scan;
 pub mod selective_scan;
 pub mod softmax;
 pub mod svdb_dilate;
+pub mod top_k;
 pub mod upsample_nearest;
 pub mod voxelize;
 

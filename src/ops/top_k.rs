@@ -1,0 +1,141 @@
+//! Top-k of f32 scores (ARCHITECTURE.md §6.2, the head's proposals; `shaders/top_k.wgsl`): the `k`
+//! largest scores in descending order, ties broken by the lower index, as u32 indices and f32 values.
+//!
+//! Built on the stable radix sort: each score becomes a 32-bit key whose ascending order is the scores'
+//! descending order, sorted with its index, and the first `k` are gathered. Order of special values:
+//! NaN first (as `torch.topk`, which ranks NaN above every number), then `+inf`, the numbers, `-inf`;
+//! `-0.0` ties with `+0.0` and every NaN with every other NaN (ties go by index).
+//!
+//! Counts: with a host count, `k > n` is an error. With a device count (e.g. a GPU counter) below `k`,
+//! the entries past it are `u32::MAX` with value `-inf`.
+
+use super::matmul::idx;
+use super::radix_sort::RadixSort;
+use super::scan::{CountSource, Passes};
+use super::{check_f32, run_check_u32, Check, Count};
+use crate::error::{shape_err, Result};
+use crate::gpu::{DType, Gpu, Shader, Tensor};
+use crate::reference::{top_k as reference, Rng};
+
+pub const SHADER: Shader = Shader { name: "top_k", parts: &[include_str!("../../shaders/top_k.wgsl")] };
+
+const OP: &str = "top_k";
+/// The largest `k` (`num_proposals` is 200).
+pub const MAX_K: usize = 1024;
+/// Index of the entries past a device count.
+pub const NONE: u32 = u32::MAX;
+
+/// A prepared top-k of up to `capacity` scores.
+#[derive(Debug)]
+pub struct TopK {
+    capacity: usize,
+    k: usize,
+    sort: RadixSort,
+    keys: Tensor,
+    idx: Tensor,
+}
+
+impl TopK {
+    pub fn new(gpu: &Gpu, capacity: usize, k: usize) -> Result<TopK> {
+        if k == 0 || k > MAX_K {
+            return shape_err(OP, format!("k must be 1..={MAX_K}, got {k}"));
+        }
+        let n = capacity.max(1);
+        Ok(TopK {
+            capacity,
+            k,
+            sort: RadixSort::new(gpu, capacity, 32)?,
+            keys: gpu.zeros(&[n], DType::U32)?,
+            idx: gpu.zeros(&[n], DType::U32)?,
+        })
+    }
+
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// `indices [k]` u32 and `values [k]` f32 of the top `k` of `scores[0..count]` (a flat f32 tensor of
+    /// at least `count` elements; for [`Count::Device`], clamped to the capacity).
+    pub fn kernels(
+        &self,
+        gpu: &Gpu,
+        scores: &Tensor,
+        count: Count,
+        indices: &Tensor,
+        values: &Tensor,
+    ) -> Result<Passes> {
+        check_f32(OP, &[scores, values])?;
+        if indices.dtype() != DType::U32 || indices.numel() != self.k || values.numel() != self.k {
+            return shape_err(
+                OP,
+                format!(
+                    "indices must be {} u32 and values {} f32, got {:?} and {:?}",
+                    self.k,
+                    self.k,
+                    indices.shape(),
+                    values.shape()
+                ),
+            );
+        }
+        match count {
+            Count::Host(n) if n < self.k => {
+                return shape_err(OP, format!("k = {} exceeds the {n} scores", self.k));
+            }
+            Count::Host(n) if n > scores.numel() || n > self.capacity => {
+                return shape_err(OP, format!("count {n}: {} scores, capacity {}", scores.numel(), self.capacity));
+            }
+            Count::Device(_) if scores.numel() < self.capacity => {
+                return shape_err(
+                    OP,
+                    format!("{} scores for a device count of capacity {}", scores.numel(), self.capacity),
+                );
+            }
+            _ => {}
+        }
+        for t in [scores, indices, values] {
+            idx(OP, t.offset() + t.numel())?;
+        }
+        let src = CountSource::new(gpu, OP, count, self.capacity)?;
+        let p = [
+            src.tensor.offset() as u32,
+            self.capacity as u32,
+            self.k as u32,
+            scores.offset() as u32,
+            indices.offset() as u32,
+            values.offset() as u32,
+            0,
+            0,
+        ];
+        let ct = src.tensor.clone();
+        let keys = gpu.kernel(
+            "top_k.keys",
+            gpu.pipeline(&SHADER, "keys", &[])?,
+            &p,
+            &[&ct, scores, &self.keys, &self.idx],
+            src.grid(gpu, 1, 1, 256)?,
+        )?;
+        let front = src.finish(gpu, vec![keys])?;
+        let sort = self.sort.kernels(gpu, &self.keys, &self.idx, count)?;
+        let gather = gpu.kernel(
+            "top_k.gather",
+            gpu.pipeline(&SHADER, "gather", &[])?,
+            &p,
+            &[&ct, scores, &self.idx, indices, values],
+            gpu.grid(self.k.div_ceil(256) as u64)?,
+        )?;
+        Ok(Passes::chain(vec![front, sort, Passes::new(vec![gather], vec![ct])]))
+    }
+}
+
+/// The head's proposals at nuScenes size: top 200 of 10x180x180 scores with many ties.
+pub fn self_check(gpu: &Gpu) -> Result<Check> {
+    let (n, k) = (324_000, 200);
+    let mut rng = Rng::new(101);
+    let scores: Vec<f32> = (0..n).map(|_| rng.below(5000) as f32 / 5000.0).collect();
+    let top = TopK::new(gpu, n, k)?;
+    let st = gpu.upload(&scores, &[n])?;
+    let (it, vt) = (gpu.zeros(&[k], DType::U32)?, gpu.zeros(&[k], DType::F32)?);
+    let passes = top.kernels(gpu, &st, Count::Host(n), &it, &vt)?;
+    let (want, _) = reference::top_k(&scores, k);
+    run_check_u32(gpu, "top_k 200 of [324000]", &passes.kernels(), &[&it], &want)
+}

@@ -22,6 +22,8 @@
 
 const WG: u32 = 256u;
 const STATS: u32 = 8u;
+// Features per point (the launcher sets it; p.features holds the same value).
+override F: u32 = 5u;
 
 struct Params {
     count_off: u32,
@@ -75,6 +77,14 @@ var<workgroup> wg_counts: array<atomic<u32>, 3>;
 
 fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, t: u32) -> u32 {
     return (wid.x + nwg.x * (wid.y + nwg.y * wid.z)) * WG + t;
+}
+
+// Feature f of the point at a, or 0 past F (F is a pipeline constant: the branch folds away).
+fn feature(a: u32, f: u32) -> f32 {
+    if (f < F) {
+        return vox_points[a + f];
+    }
+    return 0.0;
 }
 
 fn finite(v: f32) -> bool {
@@ -156,29 +166,60 @@ fn firsts(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
     seg_out[s] = s;
 }
 
+var<workgroup> wg_m: u32;
+var<workgroup> wg_end: u32;
+
+// Reads the distinct voxels M and the kept points into workgroup memory (one atomic load each per
+// workgroup: llvmpipe runs every atomic as a loop over the lanes) and clears the workgroup counters.
+fn load_counts(t: u32) {
+    if (t == 0u) {
+        wg_m = min(atomicLoad(&stats[7]), p.cap);
+        wg_end = atomicLoad(&stats[1]);
+    }
+    if (t < 3u) {
+        atomicStore(&wg_counts[t], 0u);
+    }
+    workgroupBarrier();
+}
+
 @compute @workgroup_size(WG)
 fn voxels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
           @builtin(local_invocation_index) t: u32) {
+    load_counts(t);
     let v = linear_id(wid, nwg, t);
-    let m = min(atomicLoad(&stats[7]), p.cap);
-    if (v >= m) {
-        return;
+    let m = wg_m;
+    if (v < m) {
+        let c = voxel(v, m, wg_end);
+        if (c.x != 0u) {
+            atomicAdd(&wg_counts[0], c.x);
+        }
+        if (c.y != 0u) {
+            atomicAdd(&wg_counts[1], c.y);
+        }
     }
+    workgroupBarrier();
+    if (t < 2u) {
+        let c = atomicLoad(&wg_counts[t]);
+        if (c != 0u) {
+            atomicAdd(&stats[5u + t], c);
+        }
+    }
+}
+
+// Writes voxel v < m (points up to `end_all` for the last); returns (points dropped with the voxel,
+// points beyond max_points).
+fn voxel(v: u32, m: u32, end_all: u32) -> vec2<u32> {
     let s = order[v];
     let start = seg_start[s];
-    var end = atomicLoad(&stats[1]);
+    var end = end_all;
     if (s + 1u < m) {
         end = seg_start[s + 1u];
     }
     let size = end - start;
     if (v >= p.max_voxels) {
-        atomicAdd(&stats[5], size);
-        return;
+        return vec2<u32>(size, 0u);
     }
     let np = min(size, p.max_points);
-    if (size > np) {
-        atomicAdd(&stats[6], size - np);
-    }
     // The voxel's coordinates from its key.
     let key = vox_keys[start];
     let c = vec3<i32>(vec3<u32>(key % p.gx, (key / p.gx) % p.gy, key / (p.gx * p.gy)));
@@ -188,20 +229,55 @@ fn voxels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
     coords[4u * v + 3u] = c.x;
     num_points[v] = np;
     let inv = f32(np);
-    for (var f = 0u; f < p.features; f++) {
-        var sum = 0.0;
+    if (F <= 8u) {
+        // Up to 8 features: accumulate in two vec4s (one pass over the points, no private array).
+        var s0 = vec4<f32>(0.0);
+        var s1 = vec4<f32>(0.0);
         for (var k = 0u; k < np; k++) {
-            sum += vox_points[p.pts_off + sorted_idx[start + k] * p.features + f];
+            let a = p.pts_off + sorted_idx[start + k] * F;
+            s0 += vec4<f32>(vox_points[a], vox_points[a + 1u], vox_points[a + 2u], feature(a, 3u));
+            s1 += vec4<f32>(feature(a, 4u), feature(a, 5u), feature(a, 6u), feature(a, 7u));
         }
-        features[v * p.features + f] = sum / inv;
+        // Constant component indices (a dynamically indexed vector spills on llvmpipe).
+        let o = v * F;
+        let m0 = s0 / inv;
+        let m1 = s1 / inv;
+        features[o] = m0.x;
+        features[o + 1u] = m0.y;
+        features[o + 2u] = m0.z;
+        if (F > 3u) {
+            features[o + 3u] = m0.w;
+        }
+        if (F > 4u) {
+            features[o + 4u] = m1.x;
+        }
+        if (F > 5u) {
+            features[o + 5u] = m1.y;
+        }
+        if (F > 6u) {
+            features[o + 6u] = m1.z;
+        }
+        if (F > 7u) {
+            features[o + 7u] = m1.w;
+        }
+    } else {
+        for (var f = 0u; f < F; f++) {
+            var sum = 0.0;
+            for (var k = 0u; k < np; k++) {
+                sum += vox_points[p.pts_off + sorted_idx[start + k] * F + f];
+            }
+            features[v * F + f] = sum / inv;
+        }
     }
+    return vec2<u32>(0u, size - np);
 }
 
 @compute @workgroup_size(WG)
 fn finish(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
           @builtin(local_invocation_index) t: u32) {
+    load_counts(t);
     let v = linear_id(wid, nwg, t);
-    let m = atomicLoad(&stats[7]);
+    let m = wg_m;
     let kept = min(m, p.max_voxels);
     if (v == 0u) {
         atomicStore(&stats[0], kept);

@@ -251,7 +251,7 @@ impl Voxelize {
         let n_src = CountSource::new(gpu, OP, count, self.max_points)?;
         let p = self.params(n_src.tensor.offset(), points.offset());
         let wg = |n: usize| gpu.grid(n.div_ceil(256) as u64);
-        let pl = |entry: &str| gpu.pipeline(&SHADER, entry, &[]);
+        let pl = |entry: &str| gpu.pipeline(&SHADER, entry, &[("F", f as f64)]);
         let count_t = n_src.tensor.clone();
         let stats = &self.stats;
 

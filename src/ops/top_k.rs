@@ -1,14 +1,18 @@
 //! Top-k of f32 scores (ARCHITECTURE.md §6.2, the head's proposals; `shaders/top_k.wgsl`): the `k`
 //! largest scores in descending order, ties broken by the lower index, as u32 indices and f32 values.
 //!
-//! Built on the stable radix sort: each score becomes a 32-bit key whose ascending order is the scores'
-//! descending order, sorted with its index, and the first `k` are gathered. Order of special values:
-//! NaN first (as `torch.topk`, which ranks NaN above every number), then `+inf`, the numbers, `-inf`;
-//! `-0.0` ties with `+0.0` and every NaN with every other NaN (ties go by index).
+//! Select, then sort: each score has a 32-bit key whose ascending order is the scores' descending
+//! order; a histogram of the keys' top 12 bits finds the bin holding the k-th largest, every score in
+//! that bin or above is compacted (in index order), and only those candidates go through the stable
+//! radix sort; the first `k` are gathered. Ties (even a whole array of equal scores, which makes every
+//! score a candidate) stay in index order. Order of special values: NaN first (as `torch.topk`, which
+//! ranks NaN above every number), then `+inf`, the numbers, `-inf`; `-0.0` ties with `+0.0` and every
+//! NaN with every other NaN.
 //!
 //! Counts: with a host count, `k > n` is an error. With a device count (e.g. a GPU counter) below `k`,
 //! the entries past it are `u32::MAX` with value `-inf`.
 
+use super::compact::Compact;
 use super::matmul::idx;
 use super::radix_sort::RadixSort;
 use super::scan::{CountSource, Passes};
@@ -31,9 +35,19 @@ pub struct TopK {
     capacity: usize,
     k: usize,
     sort: RadixSort,
+    compact: Compact,
+    hist: Tensor,
+    /// `[4]` u32: the threshold bin, the candidate count.
+    sel: Tensor,
+    flags: Tensor,
+    cand: Tensor,
     keys: Tensor,
     idx: Tensor,
 }
+
+/// Histogram bins (the keys' top 12 bits) and scores per histogram workgroup.
+const BINS: usize = 4096;
+const TILE: usize = 4096;
 
 impl TopK {
     pub fn new(gpu: &Gpu, capacity: usize, k: usize) -> Result<TopK> {
@@ -45,6 +59,11 @@ impl TopK {
             capacity,
             k,
             sort: RadixSort::new(gpu, capacity, 32)?,
+            compact: Compact::new(gpu, capacity)?,
+            hist: gpu.zeros(&[BINS], DType::U32)?,
+            sel: gpu.zeros(&[4], DType::U32)?,
+            flags: gpu.zeros(&[n], DType::U32)?,
+            cand: gpu.zeros(&[n], DType::U32)?,
             keys: gpu.zeros(&[n], DType::U32)?,
             idx: gpu.zeros(&[n], DType::U32)?,
         })
@@ -107,23 +126,25 @@ impl TopK {
             0,
         ];
         let ct = src.tensor.clone();
-        let keys = gpu.kernel(
-            "top_k.keys",
-            gpu.pipeline(&SHADER, "keys", &[])?,
-            &p,
-            &[&ct, scores, &self.keys, &self.idx],
-            src.grid(gpu, 1, 1, 256)?,
-        )?;
-        let front = src.finish(gpu, vec![keys])?;
-        let sort = self.sort.kernels(gpu, &self.keys, &self.idx, count)?;
-        let gather = gpu.kernel(
-            "top_k.gather",
-            gpu.pipeline(&SHADER, "gather", &[])?,
-            &p,
-            &[&ct, scores, &self.idx, indices, values],
-            gpu.grid(self.k.div_ceil(256) as u64)?,
-        )?;
-        Ok(Passes::chain(vec![front, sort, Passes::new(vec![gather], vec![ct])]))
+        let pl = |e: &str| gpu.pipeline(&SHADER, e, &[]);
+        let (hist, sel) = (&self.hist, &self.sel);
+        let clear = gpu.kernel("top_k.clear", pl("clear")?, &p, &[hist], gpu.grid(BINS.div_ceil(256) as u64)?)?;
+        let tensors = [&ct, scores, hist];
+        let histk = gpu.kernel("top_k.hist", pl("hist_main")?, &p, &tensors, src.grid(gpu, 1, 1, TILE)?)?;
+        let select = gpu.kernel("top_k.select", pl("select_main")?, &p, &[hist, sel], gpu.grid(1)?)?;
+        let tensors = [&ct, scores, sel, &self.flags];
+        let flags = gpu.kernel("top_k.flags", pl("flags_main")?, &p, &tensors, src.grid(gpu, 1, 1, 256)?)?;
+        let front = src.finish(gpu, vec![clear, histk, select, flags])?;
+        let n_cand = self.sel.view(1, &[1])?;
+        let compact = self.compact.kernels(gpu, &self.flags, None, &self.cand, &n_cand, count)?;
+        let c_src = CountSource::new(gpu, OP, Count::Device(&n_cand), self.capacity)?;
+        let tensors = [sel, scores, &self.cand, &self.keys, &self.idx];
+        let cands = gpu.kernel("top_k.cands", pl("cands")?, &p, &tensors, c_src.grid(gpu, 1, 1, 256)?)?;
+        let cands = c_src.finish(gpu, vec![cands])?;
+        let sort = self.sort.kernels(gpu, &self.keys, &self.idx, Count::Device(&n_cand))?;
+        let tensors = [sel, scores, &self.idx, indices, values];
+        let gather = gpu.kernel("top_k.gather", pl("gather")?, &p, &tensors, gpu.grid(self.k.div_ceil(256) as u64)?)?;
+        Ok(Passes::chain(vec![front, compact, cands, sort, Passes::new(vec![gather], vec![ct])]))
     }
 }
 

@@ -112,30 +112,19 @@ pub fn voxelize(points: &[f32], d: &VoxelizeDesc) -> Voxels {
 /// half of them fall outside), one in 50 with a NaN or infinite coordinate; extra features uniform in
 /// [-1, 1].
 pub fn random_points(rng: &mut Rng, n: usize, d: &VoxelizeDesc) -> Vec<f32> {
-    let hot: Vec<[f32; 3]> = (0..8)
-        .map(|_| {
-            let mut h = [0.0; 3];
-            for a in 0..3 {
-                h[a] = rng.uniform(d.range_min[a], d.range_max[a]);
-            }
-            h
-        })
-        .collect();
+    let hot: Vec<[f32; 3]> = (0..8).map(|_| [0, 1, 2].map(|a| rng.uniform(d.range_min[a], d.range_max[a]))).collect();
     let mut out = Vec::with_capacity(n * d.features);
     for _ in 0..n {
-        let mut q = [0.0f32; 3];
         let r = rng.below(50);
-        if r < 17 {
+        let mut q = if r < 17 {
             let h = hot[rng.below(hot.len() as u64) as usize];
-            for a in 0..3 {
-                q[a] = h[a] + rng.uniform(-1.0, 1.0) * d.voxel_size[a];
-            }
+            [0, 1, 2].map(|a| h[a] + rng.uniform(-1.0, 1.0) * d.voxel_size[a])
         } else {
-            for a in 0..3 {
+            [0, 1, 2].map(|a| {
                 let w = d.range_max[a] - d.range_min[a];
-                q[a] = rng.uniform(d.range_min[a] - 0.2 * w, d.range_max[a] + 0.2 * w);
-            }
-        }
+                rng.uniform(d.range_min[a] - 0.2 * w, d.range_max[a] + 0.2 * w)
+            })
+        };
         if r == 49 {
             q[rng.below(3) as usize] = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY][rng.below(3) as usize];
         }

@@ -3,6 +3,7 @@
 
 pub mod batch_norm;
 pub mod bev_pool;
+pub mod bev_scatter;
 pub mod causal_conv1d;
 pub mod compact;
 pub mod conv2d;
@@ -27,7 +28,10 @@ pub mod selective_scan;
 pub mod seq;
 pub mod softmax;
 pub mod sparse_conv;
+pub mod svdb_dilate;
+pub mod top_k;
 pub mod upsample_nearest;
+pub mod voxelize;
 
 mod rows;
 
@@ -76,6 +80,10 @@ pub fn shaders() -> Vec<Shader> {
     v.push(point_sample::SHADER);
     v.push(sparse_conv::MAP_SHADER);
     v.extend(sparse_conv::SHADERS.both());
+    v.push(voxelize::SHADER);
+    v.push(bev_scatter::SHADER);
+    v.push(svdb_dilate::SHADER);
+    v.push(top_k::SHADER);
     v
 }
 
@@ -117,6 +125,10 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         point_sample::self_check,
         local_max::self_check,
         sparse_conv::self_check,
+        voxelize::self_check,
+        bev_scatter::self_check,
+        svdb_dilate::self_check,
+        top_k::self_check,
     ]
 }
 

@@ -6,6 +6,7 @@
 pub mod basic_block;
 pub mod batch_norm;
 pub mod bev_pool;
+pub mod bev_scatter;
 pub mod causal_conv1d;
 pub mod compact;
 pub mod conv2d;
@@ -33,7 +34,10 @@ pub mod selective_scan;
 pub mod softmax;
 pub mod sparse_conv;
 pub mod sparse_encoder;
+pub mod svdb_dilate;
+pub mod top_k;
 pub mod upsample_nearest;
+pub mod voxelize;
 
 /// A small deterministic generator (SplitMix64) for test and self-check inputs.
 #[derive(Clone, Debug)]

@@ -76,6 +76,11 @@ fn camera_bench(c: &mut Criterion) {
         all.len(),
         times.iter().map(|t| t.ms).sum::<f64>()
     );
+    if gpu.is_cpu() {
+        // One frame takes over a minute on lavapipe: criterion's ten samples would take a quarter hour.
+        eprintln!("CPU adapter: skipping the whole-branch criterion loop (the profile above is one frame)");
+        return;
+    }
     let mut group = c.benchmark_group("camera");
     group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
     group.bench_function("nuscenes 6x448x800 -> 32x180x180", |b| {

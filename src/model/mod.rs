@@ -1,8 +1,9 @@
 //! The model: its configuration ([`config`]) and its weights ([`weights`]: the table of every tensor
 //! the engine reads and the safetensors loader); blocks composed of ops that load official keys from
-//! any [`params::Params`] source ([`basic_block`], [`mamba`], [`mm_dcn`], [`sbdb`], [`sparse_encoder`]).
+//! any [`params::Params`] source ([`basic_block`], [`camera`], [`mamba`], [`mm_dcn`], [`sbdb`], [`sparse_encoder`]).
 
 pub mod basic_block;
+pub mod camera;
 pub mod config;
 pub mod mamba;
 pub mod mm_dcn;

@@ -5,7 +5,7 @@
 //! both padding 1 and without bias; every BN has eps 1e-3 and is folded into its convolution. The
 //! add and the last ReLU are conv2's epilogue: three kernels with a downsample, two without.
 
-use super::params::{batch_norm, shaped, ParamMap, Params};
+use super::params::{conv_bn, ParamMap, Params};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Tensor};
 use crate::ops::conv2d::{Conv2d, Conv2dDesc};
@@ -18,25 +18,6 @@ use crate::reference::Rng;
 pub const BN_EPS: f32 = 1e-3;
 
 const OP: &str = "basic_block";
-
-/// A convolution at `conv` (`.weight`, `.bias` when present) with the BatchNorm at `bn` (if any) folded in.
-pub(crate) fn conv_bn(
-    gpu: &Gpu,
-    p: &dyn Params,
-    conv: &str,
-    bn: Option<(&str, f32)>,
-    desc: Conv2dDesc,
-) -> Result<Conv2d> {
-    let [kh, kw] = desc.kernel;
-    let mut weight = shaped(p, &format!("{conv}.weight"), &[desc.cout, desc.cin / desc.groups, kh, kw])?.to_vec();
-    let bias_key = format!("{conv}.bias");
-    let bias = if p.contains(&bias_key) { Some(shaped(p, &bias_key, &[desc.cout])?.to_vec()) } else { None };
-    let bias = match bn {
-        Some((prefix, eps)) => Some(batch_norm(p, prefix, desc.cout, eps)?.fold_into(&mut weight, bias.as_deref())?),
-        None => bias,
-    };
-    Conv2d::new(gpu, desc, &weight, bias.as_deref())
-}
 
 /// A BasicBlock with its folded weights on the GPU.
 pub struct BasicBlock {

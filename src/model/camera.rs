@@ -11,8 +11,7 @@ use crate::calib::{sensor2keyego, CameraCalib, Mat4};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
 use crate::model::config::{Config, LIDAR_INPUT_NET_WIDTHS};
-use crate::model::weights::Weights;
-use crate::ops::batch_norm::BatchNorm;
+use crate::model::params::{conv_bn, folded_conv, Params};
 use crate::ops::bev_pool::{BevGrid, BevPool, BevPoolDesc, BevPoolKernels};
 use crate::ops::conv2d::{Conv2d, Conv2dDesc};
 use crate::ops::copy::copy_into;
@@ -55,35 +54,9 @@ impl CameraRig {
     }
 }
 
-/// A convolution loaded by key with its BN (if any) folded in: `conv` the weight/bias prefix.
-fn load_conv(gpu: &Gpu, w: &Weights, conv: &str, bn: Option<&str>, desc: Conv2dDesc) -> Result<Conv2d> {
-    let (weight, bias) = load_folded(w, conv, bn, desc)?;
-    Conv2d::new(gpu, desc, &weight, bias.as_deref())
-}
-
-/// The weight `[cout, cin, kh, kw]` and bias of `conv` with the BN `bn` folded in.
-fn load_folded(w: &Weights, conv: &str, bn: Option<&str>, desc: Conv2dDesc) -> Result<(Vec<f32>, Option<Vec<f32>>)> {
-    let (wr, bias) = w.weight_bias(conv)?;
-    let want = [desc.cout, desc.cin / desc.groups, desc.kernel[0], desc.kernel[1]];
-    if wr.shape != want {
-        return shape_err(OP, format!("{conv}.weight is {:?}, the branch needs {want:?}", wr.shape));
-    }
-    let mut weight = wr.data.to_vec();
-    let bias = match bn {
-        Some(p) => {
-            let b = w.bn(p)?;
-            let bn = BatchNorm::new(
-                b.weight.to_vec(),
-                b.bias.to_vec(),
-                b.running_mean.to_vec(),
-                b.running_var.to_vec(),
-                BN_EPS,
-            )?;
-            Some(bn.fold_into(&mut weight, bias)?)
-        }
-        None => bias.map(|b| b.to_vec()),
-    };
-    Ok((weight, bias))
+/// A convolution loaded by key with its BN (eps 1e-5, if any) folded in.
+fn load_conv(gpu: &Gpu, w: &dyn Params, conv: &str, bn: Option<&str>, desc: Conv2dDesc) -> Result<Conv2d> {
+    conv_bn(gpu, w, conv, bn.map(|b| (b, BN_EPS)), desc)
 }
 
 /// One torchvision bottleneck (stride on the 3x3) with its per-camera scratch.
@@ -177,7 +150,7 @@ pub struct CameraBranch {
 impl CameraBranch {
     /// Loads the branch's weights from `weights` (official keys), folds the BNs, allocates every
     /// intermediate and prepares the lift-splat for `rig`.
-    pub fn new(gpu: &Gpu, cfg: &Config, weights: &Weights, rig: &CameraRig) -> Result<CameraBranch> {
+    pub fn new(gpu: &Gpu, cfg: &Config, weights: &dyn Params, rig: &CameraRig) -> Result<CameraBranch> {
         let cam = &cfg.camera;
         let d = &cfg.derived;
         let ncam = rig.own.len();
@@ -310,7 +283,7 @@ impl CameraBranch {
         }
         // The 1x1 output conv split by output rows: depth logits and context go to their own tensors.
         let (hw, hb) =
-            load_folded(weights, &format!("{v}.depth_net.6"), None, Conv2dDesc::square(fc, nd + bc, 1, 1, 0))?;
+            folded_conv(weights, &format!("{v}.depth_net.6"), None, Conv2dDesc::square(fc, nd + bc, 1, 1, 0))?;
         let hb = hb.unwrap_or_else(|| vec![0.0; nd + bc]);
         let depth_head = Conv2d::new(gpu, Conv2dDesc::square(fc, nd, 1, 1, 0), &hw[..nd * fc], Some(&hb[..nd]))?;
         let context_head = Conv2d::new(gpu, Conv2dDesc::square(fc, bc, 1, 1, 0), &hw[nd * fc..], Some(&hb[nd..]))?;

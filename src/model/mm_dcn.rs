@@ -14,7 +14,7 @@
 //! `x += gamma1 * LN1(MM_DCN(x, img))`; `x += gamma2 * LN2(fc2(GELU(fc1(x))))`, LN eps 1e-6. The
 //! layer scales are folded into the LayerNorms' affine parameters; GELU is fc1's epilogue.
 
-use super::basic_block::conv_bn;
+use super::params::conv_bn;
 use super::params::{shaped, ParamMap, Params};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};

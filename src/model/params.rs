@@ -6,7 +6,9 @@ use std::collections::BTreeMap;
 
 use super::Weights;
 use crate::error::{Error, Result};
+use crate::gpu::Gpu;
 use crate::ops::batch_norm::BatchNorm;
+use crate::ops::conv2d::{Conv2d, Conv2dDesc};
 use crate::reference::Rng;
 
 /// Tensors by official key.
@@ -39,6 +41,31 @@ pub fn shaped<'a>(p: &'a dyn Params, key: &str, shape: &[usize]) -> Result<&'a [
 pub fn batch_norm(p: &dyn Params, prefix: &str, c: usize, eps: f32) -> Result<BatchNorm> {
     let get = |name: &str| shaped(p, &format!("{prefix}.{name}"), &[c]).map(<[f32]>::to_vec);
     BatchNorm::new(get("weight")?, get("bias")?, get("running_mean")?, get("running_var")?, eps)
+}
+
+/// The weight `[cout, cin/groups, kh, kw]` and bias (`conv.weight`, `conv.bias` when present) of the
+/// convolution at `conv`, with the BatchNorm at `bn` `(prefix, eps)` folded in when given.
+pub fn folded_conv(
+    p: &dyn Params,
+    conv: &str,
+    bn: Option<(&str, f32)>,
+    desc: Conv2dDesc,
+) -> Result<(Vec<f32>, Option<Vec<f32>>)> {
+    let [kh, kw] = desc.kernel;
+    let mut weight = shaped(p, &format!("{conv}.weight"), &[desc.cout, desc.cin / desc.groups, kh, kw])?.to_vec();
+    let bias_key = format!("{conv}.bias");
+    let bias = if p.contains(&bias_key) { Some(shaped(p, &bias_key, &[desc.cout])?.to_vec()) } else { None };
+    let bias = match bn {
+        Some((prefix, eps)) => Some(batch_norm(p, prefix, desc.cout, eps)?.fold_into(&mut weight, bias.as_deref())?),
+        None => bias,
+    };
+    Ok((weight, bias))
+}
+
+/// The convolution at `conv` with the BatchNorm at `bn` folded in, on the GPU.
+pub fn conv_bn(gpu: &Gpu, p: &dyn Params, conv: &str, bn: Option<(&str, f32)>, desc: Conv2dDesc) -> Result<Conv2d> {
+    let (weight, bias) = folded_conv(p, conv, bn, desc)?;
+    Conv2d::new(gpu, desc, &weight, bias.as_deref())
 }
 
 /// In-memory tensors by key.

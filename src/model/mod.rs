@@ -4,6 +4,7 @@
 
 pub mod basic_block;
 pub mod config;
+pub mod head;
 pub mod mamba;
 pub mod mm_dcn;
 pub mod params;

@@ -4,6 +4,7 @@
 pub mod batch_norm;
 pub mod bev_pool;
 pub mod bev_scatter;
+pub mod box_decode;
 pub mod causal_conv1d;
 pub mod compact;
 pub mod conv2d;
@@ -44,6 +45,7 @@ use crate::reference::{compare, Tol};
 /// Every shader the crate compiles (validated with naga in the tests).
 pub fn shaders() -> Vec<Shader> {
     let mut v = vec![];
+    v.push(box_decode::SHADER);
     v.push(compact::SHADER);
     v.push(compact::SHADER_PORTABLE);
     v.push(copy::SHADER);

@@ -7,6 +7,7 @@ pub mod basic_block;
 pub mod batch_norm;
 pub mod bev_pool;
 pub mod bev_scatter;
+pub mod box_decode;
 pub mod causal_conv1d;
 pub mod compact;
 pub mod conv2d;

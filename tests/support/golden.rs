@@ -12,7 +12,11 @@ pub struct Golden {
 impl Golden {
     /// The golden file, or `None` (printing why) when this checkout has no `../shared/golden`.
     pub fn open() -> Option<Golden> {
-        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/golden/tiny-seed100.safetensors");
+        Golden::open_file(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/golden/tiny-seed100.safetensors"))
+    }
+
+    /// A golden file of the same layout at `path` (e.g. `tests/data/tiny-seed7-ego.safetensors`), or `None`.
+    pub fn open_file(path: PathBuf) -> Option<Golden> {
         let Ok(bytes) = std::fs::read(&path) else {
             eprintln!("skipping the golden check: {} not found", path.display());
             return None;
@@ -78,5 +82,20 @@ impl Golden {
                 .unwrap()
             })
             .collect()
+    }
+
+    /// The cameras with `sensor2keyego = inverse(ego2global[0]) * ego2global[i] * sensor2ego[i]` in place of
+    /// `sensor2ego` (camera 0 is the key camera): what the LSS lift and the head's image sampling use.
+    pub fn cameras_keyego(&self) -> Vec<bevdilation::calib::CameraCalib> {
+        let (e2g, s) = self.f32("inputs/ego2global");
+        let m = |i: usize| -> bevdilation::calib::Mat4 {
+            std::array::from_fn(|r| std::array::from_fn(|c| e2g[16 * i + 4 * r + c] as f64))
+        };
+        let mut cams = self.cameras();
+        assert_eq!(s[0], cams.len(), "inputs/ego2global");
+        for (i, cam) in cams.iter_mut().enumerate() {
+            cam.sensor2ego = bevdilation::calib::sensor2keyego(&m(0), &m(i), &cam.sensor2ego).unwrap();
+        }
+        cams
     }
 }

@@ -125,6 +125,7 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         depth_map::self_check,
         bev_pool::self_check,
         point_sample::self_check,
+        box_decode::self_check,
         local_max::self_check,
         sparse_conv::self_check,
         voxelize::self_check,

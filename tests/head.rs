@@ -61,13 +61,13 @@ fn run_case(g: &Golden, file: PathBuf, ego: bool) {
     let cfg = Config::load(root().join("configs/bevdilation-tiny.json")).unwrap();
     let w = Weights::load_prefixed(&file, &cfg, "weights/").unwrap();
     let cams = if ego { g.cameras_keyego() } else { g.cameras() };
-    let head = Head::load(gpu, &w, &cfg, &cams).unwrap();
+    let head = Head::load(gpu, &w, &cfg).unwrap();
     let up = |name: &str| {
         let (d, s) = g.f32(&format!("expected/{name}"));
         gpu.upload(&d, &s).unwrap()
     };
     let (sbdb, img_bev, fpn) = (up("sbdb.out"), up("img.bev"), up("img.fpn"));
-    let run = head.kernels(gpu, &sbdb, &img_bev, &fpn).unwrap();
+    let run = head.kernels(gpu, &sbdb, &img_bev, &fpn, &cams).unwrap();
     gpu.run(&run.kernels()).unwrap();
     let dl = |t| gpu.download::<f32>(t).unwrap();
     let dlu = |t| gpu.download::<u32>(t).unwrap().into_iter().map(i64::from).collect::<Vec<_>>();

@@ -139,14 +139,14 @@ pub struct Head {
     fuse: Vec<Linear>,
     cls1: Linear,
     cls2: Linear,
-    sample: PointSample,
+    feature_downsample: f64,
     decode: BoxDecode,
     top_k: TopK,
 }
 
 impl Head {
-    /// Loads `pts_bbox_head.*`; `cams` carry `sensor2keyego` (see [`crate::calib::sensor2keyego`]).
-    pub fn load(gpu: &Gpu, p: &dyn Params, cfg: &Config, cams: &[CameraCalib]) -> Result<Head> {
+    /// Loads `pts_bbox_head.*`.
+    pub fn load(gpu: &Gpu, p: &dyn Params, cfg: &Config) -> Result<Head> {
         let hc = &cfg.head;
         let d = &cfg.derived;
         let (c, ci, cf, ncls) =
@@ -255,14 +255,24 @@ impl Head {
             fuse,
             cls1,
             cls2,
-            sample: PointSample::new(cams, cfg.camera.feature_downsample as f64)?,
+            feature_downsample: cfg.camera.feature_downsample as f64,
             decode: BoxDecode::new(np, ncls, geometry)?,
             top_k: TopK::new(gpu, ncls * nx * ny, np)?,
         })
     }
 
-    /// The head on `sbdb_out [C_in, Y, X]`, `img_bev [C_img, Y, X]` and `img_fpn [ncam, C_fpn, h, w]`.
-    pub fn kernels(&self, gpu: &Gpu, sbdb_out: &Tensor, img_bev: &Tensor, img_fpn: &Tensor) -> Result<HeadRun> {
+    /// The head on `sbdb_out [C_in, Y, X]`, `img_bev [C_img, Y, X]` and `img_fpn [ncam, C_fpn, h, w]`;
+    /// `cams` carry `sensor2keyego` (see [`crate::calib::sensor2keyego`]), as the original code does
+    /// (ARCHITECTURE.md §6.4's text says `sensor2ego`; the two agree at identity ego poses only).
+    pub fn kernels(
+        &self,
+        gpu: &Gpu,
+        sbdb_out: &Tensor,
+        img_bev: &Tensor,
+        img_fpn: &Tensor,
+        cams: &[CameraCalib],
+    ) -> Result<HeadRun> {
+        let sample = PointSample::new(cams, self.feature_downsample)?;
         let (c, ci, cf, ncls, n, yx) = (
             self.channels,
             self.img_bev_channels,
@@ -324,7 +334,7 @@ impl Head {
         after.push(self.decode.points(gpu, &prop, &reg, &points)?);
         let query_img = z(&[n, cf])?;
         let query_cam = zu(&[n])?;
-        after.push(self.sample.kernel(gpu, &points, img_fpn, SampleLayout::PointsChannels, &query_img, &query_cam)?);
+        after.push(sample.kernel(gpu, &points, img_fpn, SampleLayout::PointsChannels, &query_img, &query_cam)?);
         let query_img_bev = z(&[n, ci])?;
         after.push(self.decode.gather(gpu, &prop, img_bev, &query_img_bev)?);
         let mut fused = z(&[n, c + cf + ci])?;

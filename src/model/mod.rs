@@ -5,6 +5,7 @@
 pub mod basic_block;
 pub mod camera;
 pub mod config;
+pub mod head;
 pub mod mamba;
 pub mod mm_dcn;
 pub mod params;

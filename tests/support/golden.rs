@@ -95,4 +95,10 @@ impl Golden {
             })
             .collect()
     }
+
+    /// The golden cameras with `sensor2keyego` (through the per-camera `inputs/ego2global`) in place of
+    /// `sensor2ego`: what the lift-splat and the head's image sampling use.
+    pub fn cameras_keyego(&self) -> Vec<bevdilation::calib::CameraCalib> {
+        bevdilation::model::camera::CameraRig::new(&self.cameras(), Some(&self.ego2global())).unwrap().keyego
+    }
 }

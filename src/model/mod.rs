@@ -1,6 +1,6 @@
 //! The model: its configuration ([`config`]) and its weights ([`weights`]: the table of every tensor
 //! the engine reads and the safetensors loader); blocks composed of ops that load official keys from
-//! any [`params::Params`] source ([`basic_block`], [`mamba`], [`mm_dcn`], [`sbdb`], [`sparse_encoder`]).
+//! any [`params::Params`] source ([`basic_block`], [`mamba`], [`mm_dcn`], [`sbdb`], [`sparse_encoder`], [`svdb`]).
 
 pub mod basic_block;
 pub mod config;
@@ -9,6 +9,7 @@ pub mod mm_dcn;
 pub mod params;
 pub mod sbdb;
 pub mod sparse_encoder;
+pub mod svdb;
 pub mod weights;
 
 pub use config::{Config, Derived};

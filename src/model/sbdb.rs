@@ -56,6 +56,72 @@ fn chain_size(blocks: &[BasicBlock], [h, w]: [usize; 2]) -> Result<[usize; 2]> {
     blocks.iter().try_fold([h, w], |[h, w], b| b.out_size(h, w).map(|(h, w)| [h, w]))
 }
 
+/// One decoder level of a DED-style backbone: the deconvolution (its BN folded) and `decoder_norm` as
+/// scale, shift.
+pub(crate) type DecoderLevel = (ConvTranspose2d, Tensor, Tensor);
+
+/// The decoder `deconv.{i}` (`.0` ConvTranspose2d k=s stride s, `.1` BN) with `norm.{i}`, for `levels`
+/// levels of `channels` each, coarsest first (DEDBackbone / SBDB: `decoder.0` reads the coarsest level).
+pub(crate) fn load_decoder(
+    gpu: &Gpu,
+    p: &dyn Params,
+    deconv: &str,
+    norm: &str,
+    levels: usize,
+    channels: usize,
+) -> Result<Vec<DecoderLevel>> {
+    let mut decoder = Vec::new();
+    for i in 0..levels {
+        let (key, norm) = (format!("{deconv}.{i}"), format!("{norm}.{i}"));
+        let (shape, w) = p.tensor(&format!("{key}.0.weight"))?;
+        let &[cin, cout, s, s2] = shape else {
+            return shape_err(OP, format!("`{key}.0.weight` is {shape:?}"));
+        };
+        if s != s2 || cin != channels || cout != channels {
+            return shape_err(OP, format!("`{key}.0.weight` is {shape:?} for {channels} channels"));
+        }
+        // Fold the BN per output channel (the weight is [cin, cout, s, s]).
+        let (scale, shift) = batch_norm(p, &format!("{key}.1"), cout, BN_EPS)?.fold_scale_shift();
+        let mut w = w.to_vec();
+        for (i, v) in w.iter_mut().enumerate() {
+            *v *= scale[(i / (s * s)) % cout];
+        }
+        let (ns, nt) = batch_norm(p, &norm, cout, BN_EPS)?.fold_scale_shift();
+        decoder.push((
+            ConvTranspose2d::new(gpu, cin, cout, s, &w, Some(&shift))?,
+            gpu.upload(&ns, &[cout])?,
+            gpu.upload(&nt, &[cout])?,
+        ));
+    }
+    Ok(decoder)
+}
+
+/// The decoder's kernels from the level outputs `feats` (finest first, one more than the decoder's
+/// levels): `x = norm(ReLU(deconv(x)) + skip)` from the coarsest; the last writes `out`. The
+/// intermediates go to `keep`.
+pub(crate) fn decoder_kernels(
+    gpu: &Gpu,
+    decoder: &[DecoderLevel],
+    feats: &[Tensor],
+    out: &Tensor,
+    keep: &mut Vec<Tensor>,
+) -> Result<Vec<Kernel>> {
+    if feats.len() != decoder.len() + 1 {
+        return shape_err(OP, format!("{} level outputs for {} decoder levels", feats.len(), decoder.len()));
+    }
+    let mut kernels = Vec::new();
+    let mut y = feats.last().expect("a level").clone();
+    for (i, (deconv, ns, nt)) in decoder.iter().enumerate() {
+        let skip = &feats[feats.len() - 2 - i];
+        let dst = if i + 1 == decoder.len() { out.clone() } else { gpu.zeros(skip.shape(), DType::F32)? };
+        let epi = Epilogue::act(Act::Relu).with_residual(skip, ResidualAt::AfterAct).with_post(ns, nt);
+        kernels.push(deconv.kernel(gpu, &y, &dst, &epi)?);
+        keep.push(y);
+        y = dst;
+    }
+    Ok(kernels)
+}
+
 /// The cascade's image encoder (`pts_backbone.img_layers.0`).
 pub struct ImgEncoder {
     levels: Vec<Vec<BasicBlock>>,
@@ -114,8 +180,7 @@ pub struct SbdbLayer {
     pub channels: usize,
     first: Vec<BasicBlock>,
     levels: Vec<Level>,
-    /// Coarsest first: the deconvolution (its BN folded) and `decoder_norm` as scale, shift.
-    decoder: Vec<(ConvTranspose2d, Tensor, Tensor)>,
+    decoder: Vec<DecoderLevel>,
 }
 
 /// Prepared kernels of one SBDB layer and the DCN internals worth checking.
@@ -161,29 +226,14 @@ impl SbdbLayer {
             }
             levels.push(Level { down, dcn });
         }
-        let mut decoder = Vec::new();
-        for i in 0..levels.len() {
-            let (key, norm) = (format!("{prefix}.lidar_decoder.{i}"), format!("{prefix}.lidar_decoder_norm.{i}"));
-            let (shape, w) = p.tensor(&format!("{key}.0.weight"))?;
-            let &[cin, cout, s, s2] = shape else {
-                return shape_err(OP, format!("`{key}.0.weight` is {shape:?}"));
-            };
-            if s != s2 || cin != channels || cout != channels {
-                return shape_err(OP, format!("`{key}.0.weight` is {shape:?} for {channels} channels"));
-            }
-            // Fold the BN per output channel (the weight is [cin, cout, s, s]).
-            let (scale, shift) = batch_norm(p, &format!("{key}.1"), cout, BN_EPS)?.fold_scale_shift();
-            let mut w = w.to_vec();
-            for (i, v) in w.iter_mut().enumerate() {
-                *v *= scale[(i / (s * s)) % cout];
-            }
-            let (ns, nt) = batch_norm(p, &norm, cout, BN_EPS)?.fold_scale_shift();
-            decoder.push((
-                ConvTranspose2d::new(gpu, cin, cout, s, &w, Some(&shift))?,
-                gpu.upload(&ns, &[cout])?,
-                gpu.upload(&nt, &[cout])?,
-            ));
-        }
+        let decoder = load_decoder(
+            gpu,
+            p,
+            &format!("{prefix}.lidar_decoder"),
+            &format!("{prefix}.lidar_decoder_norm"),
+            levels.len(),
+            channels,
+        )?;
         Ok(SbdbLayer { channels, first, levels, decoder })
     }
 
@@ -238,15 +288,7 @@ impl SbdbLayer {
             dcn_runs.push(runs);
             feats.push(feat);
         }
-        let mut y = feats.last().expect("a level").clone();
-        for (i, (deconv, ns, nt)) in self.decoder.iter().enumerate() {
-            let skip = &feats[feats.len() - 2 - i];
-            let dst = if i + 1 == self.decoder.len() { out.clone() } else { gpu.zeros(skip.shape(), DType::F32)? };
-            let epi = Epilogue::act(Act::Relu).with_residual(skip, ResidualAt::AfterAct).with_post(ns, nt);
-            steps.push(Step::Kernel(deconv.kernel(gpu, &y, &dst, &epi)?));
-            keep.push(y);
-            y = dst;
-        }
+        steps.extend(decoder_kernels(gpu, &self.decoder, &feats, out, &mut keep)?.into_iter().map(Step::Kernel));
         // Every intermediate lives as long as the run.
         keep.extend(feats);
         steps.push(Step::Passes(Passes::new(vec![], keep)));

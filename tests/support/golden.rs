@@ -1,10 +1,12 @@
-//! The shared golden case (`../shared/golden/tiny-seed100.safetensors`, see its README): a minimal
-//! safetensors reader for the few tensors a test needs. Tests skip (with a note) when the file is absent.
+//! The shared golden case (`../shared/golden/tiny-seed100.safetensors`, see its README) and the
+//! generated ones in `tests/data` ([`Golden::open_data`]): a minimal safetensors reader for the few
+//! tensors a test needs. Tests skip (with a note) when the file is absent.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
 
 pub struct Golden {
+    pub path: PathBuf,
     bytes: Vec<u8>,
     header: String,
 }
@@ -12,14 +14,22 @@ pub struct Golden {
 impl Golden {
     /// The golden file, or `None` (printing why) when this checkout has no `../shared/golden`.
     pub fn open() -> Option<Golden> {
-        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/golden/tiny-seed100.safetensors");
+        Golden::open_path(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/golden/tiny-seed100.safetensors"))
+    }
+
+    /// A case in `tests/data` (e.g. `tiny-seed7-ego.safetensors`), or `None` (printing why).
+    pub fn open_data(name: &str) -> Option<Golden> {
+        Golden::open_path(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name))
+    }
+
+    fn open_path(path: PathBuf) -> Option<Golden> {
         let Ok(bytes) = std::fs::read(&path) else {
             eprintln!("skipping the golden check: {} not found", path.display());
             return None;
         };
         let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
         let header = String::from_utf8(bytes[8..8 + n].to_vec()).unwrap();
-        Some(Golden { bytes, header })
+        Some(Golden { path, bytes, header })
     }
 
     fn entry(&self, name: &str) -> (String, Vec<usize>, &[u8]) {

@@ -1,0 +1,17 @@
+//! CPU twin of the SVDB position-embedding input (`ops::svdb_pos`, ARCHITECTURE.md §4.5).
+
+/// The 8 numbers of each `(b, z, y, x)` row: `y//P, x//P, y%P, x%P, (y+P/2)//P, (x+P/2)//P, (y+P/2)%P, (x+P/2)%P`.
+pub fn svdb_pos_input(coords: &[i32], period: i32) -> Vec<f32> {
+    let half = period / 2;
+    let mut out = Vec::with_capacity(coords.len() * 2);
+    for row in coords.chunks_exact(4) {
+        let (y, x) = (row[2].div_euclid(period), row[3].div_euclid(period));
+        let (ym, xm) = (row[2].rem_euclid(period), row[3].rem_euclid(period));
+        let (ys, xs) = (row[2] + half, row[3] + half);
+        out.extend(
+            [y, x, ym, xm, ys.div_euclid(period), xs.div_euclid(period), ys.rem_euclid(period), xs.rem_euclid(period)]
+                .map(|v| v as f32),
+        );
+    }
+    out
+}

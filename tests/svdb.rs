@@ -13,7 +13,7 @@ use std::path::Path;
 use bevdilation::model::svdb::Svdb;
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::Count;
-use bevdilation::reference::svdb_pos::svdb_pos_input;
+use bevdilation::reference::svdb_seq::{branch_keys, svdb_pos_input};
 use bevdilation::reference::{compare, Tol};
 use common::gpu;
 use golden::Golden;
@@ -53,7 +53,11 @@ fn run_case(g: &Golden) {
     let ft = gpu.upload(&f_pad, &[cap_e, c]).unwrap();
     let it = gpu.upload(&img, &is).unwrap();
     let count = gpu.upload(&[n_enc as u32], &[1]).unwrap();
-    let run = svdb.run(gpu, &ct, &ft, Count::Device(&count), &it).unwrap();
+    let run = svdb.prepare(gpu, &ct, &ft, Count::Device(&count), &it).unwrap();
+    // Twice: a prepared run must start afresh (the dilation appends in place, the sorts permute in place).
+    run.run(gpu).unwrap();
+    run.run(gpu).unwrap();
+    let stats = run.read_stats(gpu).unwrap();
 
     let dense = |name: &str, t: &bevdilation::gpu::Tensor| {
         let (want, _) = g.f32(&format!("expected/svdb.{name}"));
@@ -63,16 +67,17 @@ fn run_case(g: &Golden) {
     dense("img_bev_enc", &run.img_bev_enc);
     dense("fg_logits", &run.fg_logits);
     let (mask, _) = g.u8("expected/svdb.fg_mask");
-    let got_mask: Vec<u32> = gpu.download(&run.fg_mask).unwrap();
+    let got_mask: Vec<u32> = gpu.download(run.fg_mask()).unwrap();
     assert!(got_mask.iter().zip(&mask).all(|(&a, &b)| a == b as u32), "svdb.fg_mask differs");
     let (added, _) = g.i32("expected/svdb.num_added");
-    assert_eq!(run.stats.added as i32, added[0], "svdb.num_added");
-    assert_eq!(run.stats.over_capacity, 0);
+    assert_eq!(stats.added as i32, added[0], "svdb.num_added");
+    assert_eq!(stats.over_capacity, 0);
 
     // Voxels: ours sorted by (b, z, y, x) against the golden rows.
     let (want_coords, ws) = g.i32("expected/svdb.input_coords");
     let n = ws[0];
-    assert_eq!(run.voxels, n, "voxels after the dilation");
+    assert_eq!(stats.voxels as usize, n, "voxels after the dilation");
+    assert_eq!(gpu.download::<u32>(&run.count()).unwrap(), [n as u32]);
     assert_eq!(n, n_enc + added[0] as usize);
     let got_coords: Vec<i32> = gpu.download(&run.coords).unwrap();
     let mut order: Vec<usize> = (0..n).collect();
@@ -89,24 +94,15 @@ fn run_case(g: &Golden) {
     sparse("input_features", &run.input_features);
     sparse("conv_encoder_features", &run.conv_encoder_features);
     sparse("pos_embed", &run.pos_embed);
-    sparse("features", &run.features);
 
     let (want_keys, _) = g.i32("expected/svdb.hilbert_index");
     let keys: Vec<u32> = gpu.download(&run.hilbert_keys).unwrap();
     let keys: Vec<i32> = order.iter().map(|&i| keys[i] as i32).collect();
     assert_eq!(keys, want_keys, "svdb.hilbert_index");
 
-    // The mixer outputs are in Hilbert order: row i is voxel perm[i].
-    let perm: Vec<u32> = gpu.download(&run.perm).unwrap();
-    for (name, t) in [("mamba_fwd", &run.mamba_fwd), ("mamba_bwd", &run.mamba_bwd)] {
-        let hil: Vec<f32> = gpu.download(t).unwrap();
-        let mut voxel_order = vec![0.0; n * c];
-        for (i, &v) in perm[..n].iter().enumerate() {
-            voxel_order[v as usize * c..][..c].copy_from_slice(&hil[i * c..][..c]);
-        }
-        let (want, _) = g.f32(&format!("expected/svdb.{name}"));
-        check(&format!("svdb.{name}"), &sorted(&voxel_order), &want, golden_tol(&want));
-    }
+    sparse("mamba_fwd", &run.mamba_fwd);
+    sparse("mamba_bwd", &run.mamba_bwd);
+    sparse("features", &run.features);
     dense("bev", &run.bev);
 }
 
@@ -133,7 +129,7 @@ fn pos_input_edges() {
     let n = coords.len() / 4;
     let ct = gpu.upload(&coords, &[n, 4]).unwrap();
     let pos = gpu.zeros(&[n + 1, 8], bevdilation::gpu::DType::F32).unwrap();
-    let k = bevdilation::ops::svdb_pos::svdb_pos(gpu, &ct, n, period, &pos).unwrap();
+    let k = bevdilation::ops::svdb_seq::svdb_pos(gpu, &ct, n, period, &pos).unwrap();
     gpu.run(&[&k]).unwrap();
     let got: Vec<f32> = gpu.download(&pos).unwrap();
     let want = svdb_pos_input(&coords, period as i32);
@@ -142,6 +138,31 @@ fn pos_input_edges() {
     // y = 17, x = 6: 17//12, 6//12, 17%12, 6%12, 23//12, 12//12, 23%12, 12%12.
     let i = cells.iter().position(|&v| v == 17).unwrap() * cells.len() + cells.iter().position(|&v| v == 6).unwrap();
     assert_eq!(&got[8 * i..8 * i + 8], &[1.0, 0.0, 5.0, 6.0, 1.0, 1.0, 11.0, 0.0]);
-    assert!(bevdilation::ops::svdb_pos::svdb_pos(gpu, &ct, n + 2, period, &pos).is_err(), "count past the rows");
-    assert!(bevdilation::ops::svdb_pos::svdb_pos(gpu, &ct, n, 0, &pos).is_err(), "period 0");
+    assert!(bevdilation::ops::svdb_seq::svdb_pos(gpu, &ct, n + 2, period, &pos).is_err(), "count past the rows");
+    assert!(bevdilation::ops::svdb_seq::svdb_pos(gpu, &ct, n, 0, &pos).is_err(), "period 0");
+}
+
+/// Branch keys: the device count clamps to the rows; count 0 pads everything; both sorts' keys for
+/// the valid rows are the Hilbert key and its mirror.
+#[test]
+fn branch_keys_edges() {
+    let gpu = gpu();
+    let keys: Vec<u32> = vec![0, 255, 17, 300, 5, u32::MAX, 9];
+    let kt = gpu.upload(&keys, &[keys.len()]).unwrap();
+    let dt = bevdilation::gpu::DType::U32;
+    let (f, b) = (gpu.zeros(&[keys.len()], dt).unwrap(), gpu.zeros(&[keys.len()], dt).unwrap());
+    for n in [0u32, 4, 7, 100] {
+        let count = gpu.upload(&[n], &[1]).unwrap();
+        let k = bevdilation::ops::svdb_seq::branch_keys(gpu, &kt, &count, 8, &f, &b).unwrap();
+        gpu.run(&[&k]).unwrap();
+        let (want_f, want_b) = branch_keys(&keys, (n as usize).min(keys.len()), 8);
+        assert_eq!(gpu.download::<u32>(&f).unwrap(), want_f, "fwd keys, count {n}");
+        assert_eq!(gpu.download::<u32>(&b).unwrap(), want_b, "bwd keys, count {n}");
+    }
+    let (want_f, want_b) = branch_keys(&keys, 4, 8);
+    assert_eq!(want_f, [0, 255, 17, 44, 256, 256, 256], "300 & 255 = 44; padding 256");
+    assert_eq!(want_b, [255, 0, 238, 211, 256, 256, 256]);
+    let count = gpu.upload(&[1u32], &[1]).unwrap();
+    assert!(bevdilation::ops::svdb_seq::branch_keys(gpu, &kt, &count, 8, &f, &f).is_err(), "aliased outputs");
+    assert!(bevdilation::ops::svdb_seq::branch_keys(gpu, &kt, &count, 32, &f, &b).is_err(), "32 bits");
 }

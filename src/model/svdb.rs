@@ -10,30 +10,34 @@
 //!    ReLU + BN as the post scale/shift; `norm_output(F_in + that)` (eps 1e-3);
 //! 6. `svdb.bev = dense(features)`.
 //!
-//! Host sync: the voxel count after the dilation is read back once per frame ([`Svdb::run`] runs
-//! steps 1–4, reads the dilation's counters, then prepares and runs step 5–6 for exactly that many
-//! voxels), because the Hilbert keys, the permutation kernels and [`BiMamba`] take a host length.
-//! To remove later: run those at capacity and mask with the device count.
+//! No host sync: [`Svdb::prepare`] builds every kernel once for fixed input tensors; the voxel count
+//! after the dilation stays on the GPU. Everything after the dilation runs at capacity (the encoder's
+//! rows plus `Y * X`): row-wise ops and the SubM maps read the device count or leave the spare rows
+//! unread, and the two Mamba branches run as two [`MambaBlock`]s over their own orderings, each with
+//! the valid voxels first (forward: Hilbert order; backward: reversed Hilbert order, which is the
+//! original's reversed sequence), so the spare rows sit after every valid row of a causal scan and
+//! change nothing (the bidirectional wrapper [`super::mamba::BiMamba`] reverses by a host length).
 
 use super::config::Config;
-use super::mamba::{BiMamba, BiMambaParams, SVDB_MAMBA_PREFIX};
+use super::mamba::{BiMambaParams, MambaBlock, SVDB_MAMBA_PREFIX};
 use super::params::{batch_norm, shaped, Params};
 use super::sbdb::{decoder_kernels, load_decoder, DecoderLevel, ImgEncoder};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
 use crate::ops::bev_scatter::BevScatter;
 use crate::ops::conv2d::{Conv2d, Conv2dDesc};
-use crate::ops::copy::{concat, copy_into};
+use crate::ops::copy::{concat, copy, copy_into};
 use crate::ops::elementwise::{binary, Act, BinaryOp};
 use crate::ops::gemm::Linear;
 use crate::ops::hilbert::hilbert;
+use crate::ops::layer_norm::layer_norm;
 use crate::ops::matmul::{Epilogue, ResidualAt};
 use crate::ops::permute::{gather, scatter};
 use crate::ops::radix_sort::RadixSort;
 use crate::ops::selective_scan::ScanConfig;
 use crate::ops::sparse_conv::{NeighbourMap, SparseConv3d, SparseConvDesc};
 use crate::ops::svdb_dilate::{DilateStats, SvdbDilate};
-use crate::ops::svdb_pos::svdb_pos;
+use crate::ops::svdb_seq::{branch_keys, svdb_pos};
 use crate::ops::{Count, Passes};
 
 const OP: &str = "svdb";
@@ -69,17 +73,25 @@ pub struct Svdb {
     output_bn: (Tensor, Tensor),
 }
 
-/// Everything one run computed, on the GPU (voxel tensors have `capacity` rows, the first `voxels` valid).
+/// The prepared block for one set of input tensors: every kernel (one submission, no host sync) and
+/// the tensors it writes. Voxel tensors have `capacity` rows, the first [`SvdbRun::count`] valid.
 pub struct SvdbRun {
-    /// The dilation's counters (read back: the one host sync).
-    pub stats: DilateStats,
-    pub voxels: usize,
+    kernels: Vec<Kernel>,
+    passes: Vec<Passes>,
+    dilate: SvdbDilate,
+    map: NeighbourMap,
+    /// Where among `passes` the map's kernels run.
+    map_at: usize,
+    /// The two Mamba branches and where among `passes` they run.
+    blocks: [MambaBlock; 2],
+    blocks_at: usize,
+    _sorts: [RadixSort; 2],
+    _scatters: [BevScatter; 2],
+    _keep: Vec<Tensor>,
     /// `svdb.img_bev_enc [Ci, Y, X]`.
     pub img_bev_enc: Tensor,
     /// `svdb.fg_logits [1, Y, X]`.
     pub fg_logits: Tensor,
-    /// `svdb.fg_mask [Y, X]` u32.
-    pub fg_mask: Tensor,
     /// `svdb.input_coords [cap, 4]` i32 (also `svdb.coords`: the voxels do not change).
     pub coords: Tensor,
     /// `svdb.input_features [cap, C]`.
@@ -90,15 +102,49 @@ pub struct SvdbRun {
     pub pos_embed: Tensor,
     /// Hilbert keys `[cap]` u32 in voxel order (`svdb.hilbert_index`).
     pub hilbert_keys: Tensor,
-    /// `perm [cap]` u32: Hilbert position `i` holds voxel `perm[i]`.
-    pub perm: Tensor,
-    /// The mixer outputs before their LayerNorms, in Hilbert order (`svdb.mamba_fwd/bwd` after `perm`).
+    /// The mixer outputs before their LayerNorms, in voxel order (`svdb.mamba_fwd/bwd`).
     pub mamba_fwd: Tensor,
     pub mamba_bwd: Tensor,
     /// `svdb.features [cap, C]`.
     pub features: Tensor,
     /// `svdb.bev [C, Y, X]`.
     pub bev: Tensor,
+}
+
+impl SvdbRun {
+    /// Every kernel in order (one submission).
+    pub fn kernels(&self) -> Vec<&Kernel> {
+        let mut v: Vec<&Kernel> = Vec::new();
+        for (i, p) in self.passes.iter().enumerate() {
+            if i == self.map_at {
+                v.extend(self.map.kernels());
+            }
+            if i == self.blocks_at {
+                v.extend(self.blocks.iter().flat_map(|b| b.kernels()));
+            }
+            v.extend(p.kernels());
+        }
+        v.extend(&self.kernels);
+        v
+    }
+    pub fn run(&self, gpu: &Gpu) -> Result<()> {
+        gpu.run(&self.kernels())
+    }
+    /// `[1]` u32 on the GPU: the voxel count after the dilation.
+    pub fn count(&self) -> Tensor {
+        self.dilate.count()
+    }
+    /// `svdb.fg_mask [Y, X]` u32.
+    pub fn fg_mask(&self) -> &Tensor {
+        self.dilate.fg_mask()
+    }
+    /// The dilation's counters (`added` is `svdb.num_added`); reading them is a host sync.
+    pub fn read_stats(&self, gpu: &Gpu) -> Result<DilateStats> {
+        self.dilate.read_stats(gpu)
+    }
+    pub fn capacity(&self) -> usize {
+        self.coords.shape()[0]
+    }
 }
 
 /// `(scale, shift)` of an eval BatchNorm on the GPU.
@@ -189,10 +235,11 @@ impl Svdb {
         })
     }
 
-    /// Runs the block on the sparse encoder's output (`coords [cap_e, 4]` i32 `(0, 0, y, x)`, `features
-    /// [cap_e, C]`, the first `count`) and the camera BEV `img_bev [Ci, Y, X]`. Prepares its kernels for
-    /// this frame (the dilated voxel count is read back between the two submissions).
-    pub fn run(
+    /// Prepares the block on the sparse encoder's output (`coords [cap_e, 4]` i32 `(0, 0, y, x)`,
+    /// `features [cap_e, C]`, the first `count`) and the camera BEV `img_bev [Ci, Y, X]`. Every count
+    /// after the dilation stays on the GPU: the rows past it run along (at most `Y * X` of them) and
+    /// are ignored, which leaves the valid rows exact (see [`branch_keys`] for the Mamba branches).
+    pub fn prepare(
         &self,
         gpu: &Gpu,
         coords: &Tensor,
@@ -213,120 +260,125 @@ impl Svdb {
         }
         let cap = cap_e + ny * nx;
         let zeros = |shape: &[usize]| gpu.zeros(shape, DType::F32);
+        let mut passes: Vec<Passes> = Vec::new();
+        let mut keep = Vec::new();
 
         // Steps 1-4: dense LiDAR BEV, image encoder, foreground logits, dilation.
-        let mut front: Vec<Passes> = Vec::new();
-        let mut ks: Vec<Kernel> = Vec::new();
         let lidar_bev = zeros(&[c, ny, nx])?;
         let scatter_in = BevScatter::new(gpu, c, [ny, nx], cap_e.max(1))?;
-        front.push(scatter_in.kernels(gpu, features, coords, count, &lidar_bev)?);
+        passes.push(scatter_in.kernels(gpu, features, coords, count, &lidar_bev)?);
         let img_run = self.img_encoder.kernels(gpu, img_bev)?;
         let img_bev_enc = zeros(&[ci, ny, nx])?;
-        let mut keep = Vec::new();
-        let dec = decoder_kernels(gpu, &self.img_decoder, &img_run.feats, &img_bev_enc, &mut keep)?;
+        let mut ks = decoder_kernels(gpu, &self.img_decoder, &img_run.feats, &img_bev_enc, &mut keep)?;
+        passes.push(Passes::chain(img_run.passes));
+        passes.push(Passes::new(std::mem::take(&mut ks), vec![]));
         let cat = zeros(&[c + ci, ny, nx])?;
         ks.extend(concat(gpu, &[&lidar_bev, &img_bev_enc], &cat, 0)?);
         let hidden = zeros(&[self.fg_hidden.desc.cout, ny, nx])?;
         ks.push(self.fg_hidden.kernel(gpu, &cat, &hidden, &Epilogue::act(Act::Relu))?);
         let fg_logits = zeros(&[1, ny, nx])?;
         ks.push(self.fg_out.kernel(gpu, &hidden, &fg_logits, &Epilogue::default())?);
+        // The dilation appends in place: start every run from the encoder's voxels.
         let vox_coords = gpu.zeros(&[cap, 4], DType::I32)?;
         let input_features = zeros(&[cap, c])?;
         if cap_e > 0 {
             ks.push(copy_into(gpu, coords, &vox_coords, 0, 0)?);
             ks.push(copy_into(gpu, features, &input_features, 0, 0)?);
         }
+        keep.extend([lidar_bev, cat, hidden]);
+        passes.push(Passes::new(std::mem::take(&mut ks), vec![]));
         let dilate = SvdbDilate::new(gpu, c, [ny, nx], cap, self.threshold)?;
-        let dil = dilate.kernels(
-            gpu,
-            &fg_logits.view(0, &[ny, nx])?,
-            &vox_coords,
-            &input_features,
-            count,
-            &self.add_features,
-        )?;
-        let mut list: Vec<&Kernel> = front.iter().flat_map(|p| p.kernels()).collect();
-        list.extend(img_run.kernels());
-        list.extend(&dec);
-        list.extend(&ks);
-        list.extend(dil.kernels());
-        gpu.run(&list)?;
-        // The one host sync.
-        let stats = dilate.read_stats(gpu)?;
-        let n = stats.voxels as usize;
+        let logits = fg_logits.view(0, &[ny, nx])?;
+        passes.push(dilate.kernels(gpu, &logits, &vox_coords, &input_features, count, &self.add_features)?);
+        let n = dilate.count();
 
-        // Steps 5-6 for exactly n voxels.
-        let mut ks: Vec<Kernel> = Vec::new();
-        let map = NeighbourMap::new(gpu, SparseConvDesc::subm(3), &vox_coords, Count::Host(n), [1, ny, nx], None)?;
+        // Step 5: conv_encoder, position embedding.
+        let map = NeighbourMap::new(gpu, SparseConvDesc::subm(3), &vox_coords, Count::Device(&n), [1, ny, nx], None)?;
+        // The map's kernels run here, right after the dilation.
+        let map_at = passes.len();
         let conv_encoder_features = zeros(&[cap, c])?;
         let epi = Epilogue::act(Act::Relu).with_residual(&input_features, ResidualAt::BeforeAct);
-        let enc = self.conv_encoder.kernels(gpu, &map, &input_features, &conv_encoder_features, &epi)?;
+        passes.push(self.conv_encoder.kernels(gpu, &map, &input_features, &conv_encoder_features, &epi)?);
         let pos_in = zeros(&[cap, 8])?;
-        ks.push(svdb_pos(gpu, &vox_coords, n, self.period, &pos_in)?);
+        ks.push(svdb_pos(gpu, &vox_coords, cap, self.period, &pos_in)?);
         let pos_mid = zeros(&[cap, c])?;
         ks.push(self.pos_hidden.kernel(gpu, &pos_in, &pos_mid, &Epilogue::act(Act::Relu))?);
         let pos_embed = zeros(&[cap, c])?;
         ks.push(self.pos_out.kernel(gpu, &pos_mid, &pos_embed, &Epilogue::default())?);
         let summed = zeros(&[cap, c])?;
         ks.push(binary(gpu, BinaryOp::Add, Act::None, &conv_encoder_features, &pos_embed, 1, &summed)?);
+
+        // Hilbert order of each branch (valid voxels first), from fresh value sequences 0..cap.
         let hilbert_keys = gpu.zeros(&[cap], DType::U32)?;
-        ks.push(hilbert(gpu, &vox_coords, self.rank, n, &hilbert_keys)?);
-        // The sort permutes the keys in place: sort a copy, keep the voxel-order keys.
-        let sort_keys = gpu.zeros(&[cap], DType::U32)?;
-        ks.push(crate::ops::copy::copy(gpu, &hilbert_keys, &sort_keys)?);
+        ks.push(hilbert(gpu, &vox_coords, self.rank, cap, &hilbert_keys)?);
+        let bits = 2 * self.rank.max(1);
+        let (keys_f, keys_b) = (gpu.zeros(&[cap], DType::U32)?, gpu.zeros(&[cap], DType::U32)?);
+        ks.push(branch_keys(gpu, &hilbert_keys, &n, bits, &keys_f, &keys_b)?);
         let iota: Vec<u32> = (0..cap as u32).collect();
-        let perm = gpu.upload(&iota, &[cap])?;
-        let sort = RadixSort::new(gpu, cap, 2 * self.rank.max(1))?;
-        let sorted = sort.kernels(gpu, &sort_keys, &perm, Count::Host(n))?;
-        let ordered = zeros(&[cap, c])?;
-        let g_ordered = zeros(&[cap, c])?;
-        let g = zeros(&[cap, c])?;
-        let mut mid: Vec<Kernel> = Vec::new();
-        if n > 0 {
-            mid.push(gather(gpu, &summed, &perm, n, false, &ordered)?);
-        }
-        let mamba = BiMamba::new(gpu, &self.mamba, &ordered, &g_ordered, n, ScanConfig::default())?;
-        let mut post: Vec<Kernel> = Vec::new();
-        if n > 0 {
-            post.push(scatter(gpu, &g_ordered, &perm, n, false, &g)?);
-        }
+        let iota = gpu.upload(&iota, &[cap])?;
+        let (perm_f, perm_b) = (gpu.zeros(&[cap], DType::U32)?, gpu.zeros(&[cap], DType::U32)?);
+        ks.push(copy(gpu, &iota, &perm_f)?);
+        ks.push(copy(gpu, &iota, &perm_b)?);
+        passes.push(Passes::new(std::mem::take(&mut ks), vec![]));
+        let sorts = [RadixSort::new(gpu, cap, bits + 1)?, RadixSort::new(gpu, cap, bits + 1)?];
+        passes.push(sorts[0].kernels(gpu, &keys_f, &perm_f, Count::Host(cap))?);
+        passes.push(sorts[1].kernels(gpu, &keys_b, &perm_b, Count::Host(cap))?);
+
+        // The two Mamba branches at capacity, back to voxel order, LayerNorms and the sum.
+        let p = &self.mamba;
+        let (seq_f, seq_b, out_f, out_b) = (zeros(&[cap, c])?, zeros(&[cap, c])?, zeros(&[cap, c])?, zeros(&[cap, c])?);
+        ks.push(gather(gpu, &summed, &perm_f, cap, false, &seq_f)?);
+        ks.push(gather(gpu, &summed, &perm_b, cap, false, &seq_b)?);
+        passes.push(Passes::new(std::mem::take(&mut ks), vec![]));
+        let block_f = MambaBlock::new(gpu, &p.fwd, &seq_f, &out_f, cap, ScanConfig::default())?;
+        let block_b = MambaBlock::new(gpu, &p.bwd, &seq_b, &out_b, cap, ScanConfig::default())?;
+        let (mamba_fwd, mamba_bwd) = (zeros(&[cap, c])?, zeros(&[cap, c])?);
+        let blocks_at = passes.len();
+        ks.push(scatter(gpu, &out_f, &perm_f, cap, false, &mamba_fwd)?);
+        ks.push(scatter(gpu, &out_b, &perm_b, cap, false, &mamba_bwd)?);
+        let up = |v: &[f32]| gpu.upload(v, &[c]);
+        let (nw, nb, bw, bb) =
+            (up(&p.norm.weight)?, up(&p.norm.bias)?, up(&p.norm_back.weight)?, up(&p.norm_back.bias)?);
+        let (ln_f, ln_b, g) = (zeros(&[cap, c])?, zeros(&[cap, c])?, zeros(&[cap, c])?);
+        ks.push(layer_norm(gpu, &mamba_fwd, &nw, &nb, p.eps, Act::None, &ln_f)?);
+        ks.push(layer_norm(gpu, &mamba_bwd, &bw, &bb, p.eps, Act::None, &ln_b)?);
+        ks.push(binary(gpu, BinaryOp::Add, Act::None, &ln_f, &ln_b, 1, &g)?);
+        passes.push(Passes::new(std::mem::take(&mut ks), vec![]));
+
+        // conv_decoder, norm_output(F_in + that), dense BEV.
         let decoded = zeros(&[cap, c])?;
         let epi = Epilogue::act(Act::Relu).with_post(&self.decoder_bn.0, &self.decoder_bn.1);
-        let dec = self.conv_decoder.kernels(gpu, &map, &g, &decoded, &epi)?;
-        // norm_output(F_in + decoded): an add, then the per-channel scale and shift.
+        passes.push(self.conv_decoder.kernels(gpu, &map, &g, &decoded, &epi)?);
         let (sum, scaled, features_out) = (zeros(&[cap, c])?, zeros(&[cap, c])?, zeros(&[cap, c])?);
-        post.push(binary(gpu, BinaryOp::Add, Act::None, &input_features, &decoded, 1, &sum)?);
-        post.push(binary(gpu, BinaryOp::Mul, Act::None, &sum, &self.output_bn.0, 1, &scaled)?);
-        post.push(binary(gpu, BinaryOp::Add, Act::None, &scaled, &self.output_bn.1, 1, &features_out)?);
+        ks.push(binary(gpu, BinaryOp::Add, Act::None, &input_features, &decoded, 1, &sum)?);
+        ks.push(binary(gpu, BinaryOp::Mul, Act::None, &sum, &self.output_bn.0, 1, &scaled)?);
+        ks.push(binary(gpu, BinaryOp::Add, Act::None, &scaled, &self.output_bn.1, 1, &features_out)?);
         let bev = zeros(&[c, ny, nx])?;
         let scatter_out = BevScatter::new(gpu, c, [ny, nx], cap)?;
-        let dense = scatter_out.kernels(gpu, &features_out, &vox_coords, Count::Host(n), &bev)?;
-
-        let mut list: Vec<&Kernel> = map.kernels();
-        list.extend(enc.kernels());
-        list.extend(&ks);
-        list.extend(sorted.kernels());
-        list.extend(&mid);
-        list.extend(mamba.kernels());
-        list.extend(&post[..post.len() - 3]);
-        list.extend(dec.kernels());
-        list.extend(&post[post.len() - 3..]);
-        list.extend(dense.kernels());
-        gpu.run(&list)?;
+        let dense = scatter_out.kernels(gpu, &features_out, &vox_coords, Count::Device(&n), &bev)?;
+        keep.extend([pos_in, pos_mid, summed, keys_f, keys_b, iota, perm_f, perm_b, seq_f, seq_b, out_f, out_b]);
+        keep.extend([nw, nb, bw, bb, ln_f, ln_b, g, decoded, sum, scaled, n]);
+        ks.extend(dense.list);
         Ok(SvdbRun {
-            stats,
-            voxels: n,
+            kernels: ks,
+            passes,
+            dilate,
+            map,
+            map_at,
+            blocks: [block_f, block_b],
+            blocks_at,
+            _sorts: sorts,
+            _scatters: [scatter_in, scatter_out],
+            _keep: keep,
             img_bev_enc,
             fg_logits,
-            fg_mask: dilate.fg_mask().clone(),
             coords: vox_coords,
             input_features,
             conv_encoder_features,
             pos_embed,
             hilbert_keys,
-            perm,
-            mamba_fwd: mamba.fwd_output().clone(),
-            mamba_bwd: mamba.bwd_output().clone(),
+            mamba_fwd,
+            mamba_bwd,
             features: features_out,
             bev,
         })

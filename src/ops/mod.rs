@@ -29,7 +29,7 @@ pub mod seq;
 pub mod softmax;
 pub mod sparse_conv;
 pub mod svdb_dilate;
-pub mod svdb_pos;
+pub mod svdb_seq;
 pub mod top_k;
 pub mod upsample_nearest;
 pub mod voxelize;
@@ -72,7 +72,8 @@ pub fn shaders() -> Vec<Shader> {
     v.push(softmax::SHADER_PORTABLE);
     v.push(upsample_nearest::SHADER);
     v.push(hilbert::SHADER);
-    v.push(svdb_pos::SHADER);
+    v.push(svdb_seq::POS_SHADER);
+    v.push(svdb_seq::KEYS_SHADER);
     v.push(permute::SHADER);
     v.push(permute::VEC4_SHADER);
     v.push(bev_pool::SHADER);
@@ -121,7 +122,7 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         selective_scan::self_check,
         dcnv3::self_check,
         hilbert::self_check,
-        svdb_pos::self_check,
+        svdb_seq::self_check,
         permute::self_check,
         depth_map::self_check,
         bev_pool::self_check,

@@ -35,7 +35,7 @@ pub mod softmax;
 pub mod sparse_conv;
 pub mod sparse_encoder;
 pub mod svdb_dilate;
-pub mod svdb_pos;
+pub mod svdb_seq;
 pub mod top_k;
 pub mod upsample_nearest;
 pub mod voxelize;

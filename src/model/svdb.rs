@@ -6,7 +6,8 @@
 //! 4. dilation ([`SvdbDilate`]): foreground cells without a voxel become voxels with `add_features`;
 //! 5. `mamba_autoRegression`: `conv_encoder` SubM 3x3x3 (bias, BN 1e-3 folded) + `F_in`, ReLU; the
 //!    position embedding (Linear + BN 1e-5 folded + ReLU + Linear) added; Hilbert order (keys, radix
-//!    sort, gather) → [`BiMamba`] → scattered back to voxel order; `conv_decoder` SubM (BN folded) +
+//!    sort, gather) → the two Mamba branches (`mamba_encoder_list.0/1`, [`MambaBlock`]s) → scattered
+//!    back to voxel order, `norm(fwd) + norm_back(bwd)`; `conv_decoder` SubM (BN folded) +
 //!    ReLU + BN as the post scale/shift; `norm_output(F_in + that)` (eps 1e-3);
 //! 6. `svdb.bev = dense(features)`.
 //!
@@ -186,7 +187,7 @@ impl Svdb {
             p,
             &format!("{pre}.img_layer.decoder"),
             &format!("{pre}.img_layer.decoder_norm"),
-            img.strides.len() - 1,
+            img.strides.len().saturating_sub(1),
             img.channels,
         )?;
         if d.fg_in != c + img.channels {

@@ -9,8 +9,8 @@
 //! detections buffer ([`HeadRun::detections`]). Per-proposal tensors are channels-last `[P, C]`.
 //! Every BN here has eps 1e-5.
 
-use super::params::conv_bn;
 use super::config::{Config, HEAD_BRANCHES};
+use super::params::conv_bn;
 use super::params::{batch_norm, shaped, Params};
 use crate::calib::CameraCalib;
 use crate::error::{shape_err, Result};

@@ -1,11 +1,12 @@
 //! The model: its configuration ([`config`]) and its weights ([`weights`]: the table of every tensor
 //! the engine reads and the safetensors loader); blocks composed of ops that load official keys from
-//! any [`params::Params`] source ([`basic_block`], [`camera`], [`head`], [`mamba`], [`mm_dcn`], [`sbdb`],
+//! any [`params::Params`] source ([`basic_block`], [`camera`], [`detector`] (the whole graph), [`head`], [`mamba`], [`mm_dcn`], [`sbdb`],
 //! [`sparse_encoder`], [`svdb`]).
 
 pub mod basic_block;
 pub mod camera;
 pub mod config;
+pub mod detector;
 pub mod head;
 pub mod mamba;
 pub mod mm_dcn;

@@ -1,0 +1,187 @@
+//! The whole detector (`model::detector::Detector`) end to end on the golden tiny cases: raw
+//! `inputs/points` and the warped `inputs/images` in, `final.boxes/scores/labels` and a few
+//! intermediates (`img.bev`, `lidar.encoder_bev`, `svdb.bev`, `sbdb.out`, `head.dense_heatmap`)
+//! against the independent PyTorch dump. Plus determinism (the same frame twice, frames A, B, A on
+//! the reused buffers), a frame without points, and bad input. Skips without the case files.
+mod common;
+#[path = "support/golden.rs"]
+mod golden;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use bevdilation::model::camera::CameraRig;
+use bevdilation::model::detector::{Detector, Frame};
+use bevdilation::model::{Config, Weights};
+use bevdilation::ops::box_decode::Detections;
+use bevdilation::reference::{compare, Tol};
+use common::gpu;
+use golden::Golden;
+
+/// The block tests' tolerance, relative to the tensor's scale: an independent float32
+/// implementation agrees to ~1e-6 relative per operator and ~1e-4 through deep stacks (golden
+/// README); here every tensor is downstream of the whole graph before it, summed in another order.
+fn scaled(want: &[f32]) -> Tol {
+    let m = want.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+    Tol { abs: 1e-4 * m, rel: 1e-4 }
+}
+
+fn check(got: &[f32], want: &[f32], tol: Tol, what: &str, failures: &mut Vec<String>) {
+    match compare(got, want, tol) {
+        Ok(m) => {
+            eprintln!("{what}: max |err| {:.3e}, {:.3} of the tolerance", m.max_abs_err, m.ratio);
+            if m.ratio > 1.0 {
+                failures.push(format!("{what}: element {} is {} but expected {} ({tol:?})", m.index, m.got, m.want));
+            }
+        }
+        Err(e) => failures.push(format!("{what}: {e}")),
+    }
+}
+
+struct Case {
+    g: Golden,
+    detector: Detector,
+    points: Vec<f32>,
+    images: Vec<f32>,
+    image_shape: [usize; 4],
+}
+
+impl Case {
+    fn frame(&self) -> Frame<'_> {
+        Frame { points: &self.points, images: &self.images, image_shape: self.image_shape }
+    }
+}
+
+fn setup(g: Golden, ego: bool) -> Case {
+    let gpu = gpu();
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let cfg = Config::load(root.join("configs/bevdilation-tiny.json")).unwrap();
+    let w = Weights::load_prefixed(&g.path, &cfg, "weights/").unwrap();
+    let poses = ego.then(|| g.ego2global());
+    let rig = CameraRig::new(&g.cameras(), poses.as_deref()).unwrap();
+    let (points, ps) = g.f32("inputs/points");
+    let (images, is) = g.f32("inputs/images");
+    // Room for more points than this frame has: the spare rows must not matter.
+    let detector = Detector::new(gpu, cfg, &w, rig, ps[0] + 100).unwrap();
+    Case { g, detector, points, images, image_shape: is.try_into().unwrap() }
+}
+
+fn golden_case(case: &Case) {
+    let gpu = gpu();
+    let (g, d) = (&case.g, &case.detector);
+    let det = d.detect(gpu, &case.frame()).unwrap();
+    let stats = d.voxel_stats(gpu).unwrap();
+    assert_eq!((stats.voxels_over_capacity, stats.points_in_dropped_voxels), (0, 0));
+    let want = |name: &str| g.f32(&format!("expected/{name}")).0;
+    let mut f = Vec::new();
+    for name in ["img.bev", "svdb.bev", "sbdb.out", "head.dense_heatmap"] {
+        let (got, shape) = d.intermediate(gpu, name).unwrap();
+        let (w, ws) = g.f32(&format!("expected/{name}"));
+        assert_eq!(shape, ws, "{name} shape");
+        check(&got, &w, scaled(&w), name, &mut f);
+    }
+    // The encoder's BEV sites, both sides sorted by (b, z, y, x).
+    let (coords, cs) = d.intermediate(gpu, "lidar.encoder_bev_coords").unwrap();
+    let (feats, fs) = d.intermediate(gpu, "lidar.encoder_bev_features").unwrap();
+    let (want_coords, wcs) = g.i32("expected/lidar.encoder_bev_coords");
+    let want_feats = want("lidar.encoder_bev_features");
+    assert_eq!(cs, wcs, "lidar.encoder_bev site count");
+    let (n, c) = (fs[0], fs[1]);
+    let coords: Vec<i32> = coords.iter().map(|&v| v as i32).collect();
+    let sorted = |coords: &[i32], feats: &[f32]| {
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by_key(|&i| &coords[4 * i..4 * i + 4]);
+        let sc: Vec<i32> = order.iter().flat_map(|&i| coords[4 * i..4 * i + 4].to_vec()).collect();
+        let sf: Vec<f32> = order.iter().flat_map(|&i| feats[c * i..c * i + c].to_vec()).collect();
+        (sc, sf)
+    };
+    let (gc, gf) = sorted(&coords, &feats);
+    let (wc, wf) = sorted(&want_coords, &want_feats);
+    assert_eq!(gc, wc, "lidar.encoder_bev_coords");
+    check(&gf, &wf, scaled(&wf), "lidar.encoder_bev_features", &mut f);
+
+    // Detections: labels exact, boxes and scores as the head test (values O(1)-O(10) metres).
+    let labels: Vec<i32> = det.labels.iter().map(|&l| l as i32).collect();
+    assert_eq!(labels, g.i32("expected/final.labels").0, "final.labels");
+    let tol = Tol { abs: 1e-4, rel: 1e-4 };
+    check(&det.boxes.concat(), &want("final.boxes"), tol, "final.boxes", &mut f);
+    check(&det.scores, &want("final.scores"), tol, "final.scores", &mut f);
+    assert!(f.is_empty(), "{} names off:\n{}", f.len(), f.join("\n"));
+}
+
+fn bits(d: &Detections) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
+    (
+        d.boxes.concat().iter().map(|v| v.to_bits()).collect(),
+        d.scores.iter().map(|v| v.to_bits()).collect(),
+        d.labels.clone(),
+    )
+}
+
+#[test]
+fn golden_tiny_seed100() {
+    let Some(g) = Golden::open() else { return };
+    golden_case(&setup(g, false));
+}
+
+#[test]
+fn golden_tiny_seed7_ego() {
+    let Some(g) = Golden::open_data("tiny-seed7-ego.safetensors") else { return };
+    golden_case(&setup(g, true));
+}
+
+/// The same frame twice, then A, B, A on the reused buffers: bit-identical detections for A every
+/// time. A frame without points runs (the camera path alone: no voxels) and is deterministic too.
+/// Bad frames are rejected before anything is written.
+#[test]
+fn reruns_zero_points_and_bad_input() {
+    let Some(g) = Golden::open_data("tiny-seed7-ego.safetensors") else { return };
+    let gpu = gpu();
+    let case = setup(g, true);
+    let d = &case.detector;
+    eprintln!(
+        "one frame: {} kernels in 1 submission, 1 readback (the detections); intermediates: {}",
+        d.kernels().len(),
+        d.intermediate_names().join(", ")
+    );
+    let a = case.frame();
+    let t = Instant::now();
+    let first = bits(&d.detect(gpu, &a).unwrap());
+    eprintln!("detect (tiny frame, {} points): {:.3} s", case.points.len() / 5, t.elapsed().as_secs_f64());
+    assert!(!first.2.is_empty(), "the case keeps some boxes");
+    let t = Instant::now();
+    assert_eq!(bits(&d.detect(gpu, &a).unwrap()), first, "the same frame twice");
+    eprintln!("detect again: {:.3} s", t.elapsed().as_secs_f64());
+
+    // Frame B: half the points (in reverse order) and darker images.
+    let half: Vec<f32> = case.points.chunks(5).rev().step_by(2).flatten().copied().collect();
+    let dark: Vec<f32> = case.images.iter().map(|v| v * 0.5).collect();
+    let b = Frame { points: &half, images: &dark, image_shape: case.image_shape };
+    let second = bits(&d.detect(gpu, &b).unwrap());
+    assert_ne!(second, first, "frame B is another frame");
+    assert_eq!(bits(&d.detect(gpu, &a).unwrap()), first, "frame A after frame B");
+
+    // No points: zero voxels, encoder sites and points in range; a result all the same.
+    let empty = Frame { points: &[], images: &case.images, image_shape: case.image_shape };
+    let none = d.detect(gpu, &empty).unwrap();
+    let stats = d.voxel_stats(gpu).unwrap();
+    assert_eq!((stats.voxels, stats.points_in_range), (0, 0));
+    let (_, s) = d.intermediate(gpu, "lidar.encoder_bev_features").unwrap();
+    assert_eq!(s[0], 0, "no encoder sites without points");
+    assert!(none.boxes.iter().flatten().chain(&none.scores).all(|v| v.is_finite()), "finite detections");
+    assert_eq!(bits(&d.detect(gpu, &empty).unwrap()), bits(&none), "zero points twice");
+
+    // Bad frames: errors, and the next good frame is unaffected.
+    let too_many = vec![0.0f32; 5 * (d.max_points() + 1)];
+    let bad = [
+        Frame { points: &too_many, ..a },
+        Frame { points: &case.points[..case.points.len() - 1], ..a },
+        Frame { images: &case.images[1..], ..a },
+        Frame { image_shape: [case.image_shape[0], 3, case.image_shape[2] + 1, case.image_shape[3]], ..a },
+    ];
+    for (i, frame) in bad.iter().enumerate() {
+        let e = d.detect(gpu, frame).err().unwrap_or_else(|| panic!("bad frame {i} accepted"));
+        eprintln!("bad frame {i}: {e}");
+    }
+    assert!(d.intermediate(gpu, "no.such").is_err());
+    assert_eq!(bits(&d.detect(gpu, &a).unwrap()), first, "frame A after the rejected frames");
+}

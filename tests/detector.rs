@@ -100,10 +100,19 @@ fn golden_case(case: &Case) {
     assert_eq!(gc, wc, "lidar.encoder_bev_coords");
     check(&gf, &wf, scaled(&wf), "lidar.encoder_bev_features", &mut f);
 
+    // Every proposal before the range filter, then the kept ones (one readback in a frame).
+    let (all, keep) = d.proposals(gpu).unwrap();
+    let labels: Vec<i32> = all.labels.iter().map(|&l| l as i32).collect();
+    assert_eq!(labels, g.i32("expected/head.labels").0, "head.labels");
+    let want_keep: Vec<bool> = g.u8("expected/head.keep").0.iter().map(|&k| k != 0).collect();
+    assert_eq!(keep, want_keep, "head.keep");
+    let tol = Tol { abs: 1e-4, rel: 1e-4 };
+    check(&all.boxes.concat(), &want("head.boxes"), tol, "head.boxes", &mut f);
+    check(&all.scores, &want("head.scores"), tol, "head.scores", &mut f);
+
     // Detections: labels exact, boxes and scores as the head test (values O(1)-O(10) metres).
     let labels: Vec<i32> = det.labels.iter().map(|&l| l as i32).collect();
     assert_eq!(labels, g.i32("expected/final.labels").0, "final.labels");
-    let tol = Tol { abs: 1e-4, rel: 1e-4 };
     check(&det.boxes.concat(), &want("final.boxes"), tol, "final.boxes", &mut f);
     check(&det.scores, &want("final.scores"), tol, "final.scores", &mut f);
     assert!(f.is_empty(), "{} names off:\n{}", f.len(), f.join("\n"));
@@ -167,6 +176,8 @@ fn reruns_zero_points_and_bad_input() {
     assert_eq!((stats.voxels, stats.points_in_range), (0, 0));
     let (_, s) = d.intermediate(gpu, "lidar.encoder_bev_features").unwrap();
     assert_eq!(s[0], 0, "no encoder sites without points");
+    let (_, s) = d.intermediate(gpu, "svdb.input_features").unwrap();
+    eprintln!("zero points: {} voxels after the dilation, {} detections", s[0], none.labels.len());
     assert!(none.boxes.iter().flatten().chain(&none.scores).all(|v| v.is_finite()), "finite detections");
     assert_eq!(bits(&d.detect(gpu, &empty).unwrap()), bits(&none), "zero points twice");
 

@@ -18,7 +18,7 @@ use crate::model::params::Params;
 use crate::model::sbdb::{Sbdb, SbdbCascadeRun};
 use crate::model::sparse_encoder::SparseEncoder;
 use crate::model::svdb::{Svdb, SvdbRun};
-use crate::ops::box_decode::Detections;
+use crate::ops::box_decode::{Detections, ROW};
 use crate::ops::voxelize::{VoxelStats, Voxelize, VoxelizeDesc};
 use crate::ops::{Count, Passes};
 
@@ -224,6 +224,22 @@ impl Detector {
     /// `max_voxels`, ...): a host sync, for reports and tests, not the frame path.
     pub fn voxel_stats(&self, gpu: &Gpu) -> Result<VoxelStats> {
         self.voxelize.read_stats(gpu)
+    }
+
+    /// Every proposal of the last frame before the `post_center_range` filter (`head.boxes`,
+    /// `head.scores`, `head.labels`) and whether the filter keeps it (`head.keep`): a second
+    /// readback, for tests and debugging.
+    pub fn proposals(&self, gpu: &Gpu) -> Result<(Detections, Vec<bool>)> {
+        let rows = gpu.download::<u32>(&self.head_run.rows)?;
+        let mut all = Detections::default();
+        let mut keep = Vec::new();
+        for r in rows.chunks_exact(ROW) {
+            all.boxes.push(std::array::from_fn(|i| f32::from_bits(r[i])));
+            all.scores.push(f32::from_bits(r[9]));
+            all.labels.push(r[10]);
+            keep.push(r[11] != 0);
+        }
+        Ok((all, keep))
     }
 
     /// The names [`Detector::intermediate`] reads (ARCHITECTURE.md §7).

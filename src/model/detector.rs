@@ -186,7 +186,7 @@ impl Detector {
     /// Checks `frame` and writes it into the input buffers.
     fn upload(&self, gpu: &Gpu, frame: &Frame) -> Result<()> {
         let f = self.cfg.lidar.point_features;
-        if frame.points.len() % f != 0 {
+        if !frame.points.len().is_multiple_of(f) {
             return shape_err(OP, format!("{} point values are not rows of {f} features", frame.points.len()));
         }
         let n = frame.points.len() / f;

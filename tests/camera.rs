@@ -8,17 +8,12 @@ use bevdilation::model::camera::{CameraBranch, CameraRig};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::depth_map;
 use bevdilation::reference::Tol;
+use common::scaled_tol;
 use golden::Golden;
 
-/// Tolerance relative to the largest magnitude of the expected tensor: `frac * max|want|` absolute
-/// plus `frac` relative. Deep float32 stacks against an independent float32 implementation (with the
-/// BNs folded here, applied after the conv there) agree to ~1e-5 of the tensor's scale (golden README:
-/// up to ~1e-4 through deep stacks); elements near zero have no relative precision of their own.
-fn scaled(want: &[f32], frac: f32) -> Tol {
-    let m = want.iter().fold(0.0f32, |a, v| a.max(v.abs()));
-    Tol { abs: frac * m, rel: frac }
-}
-
+/// Float names compare relative to the tensor's scale (`scaled_tol`): an independent float32
+/// implementation (BNs folded here, applied after the conv there) agrees to ~1e-5 of the tensor's scale
+/// (golden README: up to ~1e-4 through deep stacks); elements near zero have no relative precision.
 fn check_case(g: &Golden, ego: bool) {
     let gpu = common::gpu();
     let cfg = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/bevdilation-tiny.json")).unwrap();
@@ -38,7 +33,7 @@ fn check_case(g: &Golden, ego: bool) {
     let check = |name: &str, t: &bevdilation::Tensor, tol: Option<Tol>, frac: f32| {
         let (want, shape) = g.f32(&format!("expected/{name}"));
         assert_eq!(shape, t.shape(), "{case} {name} shape");
-        let tol = tol.unwrap_or_else(|| scaled(&want, frac));
+        let tol = tol.unwrap_or_else(|| scaled_tol(&want, frac, frac));
         let got: Vec<f32> = gpu.download(t).unwrap();
         let m = want.iter().fold(0.0f32, |a, v| a.max(v.abs()));
         let err = got.iter().zip(&want).fold(0.0f32, |a, (x, y)| a.max((x - y).abs()));
@@ -210,7 +205,7 @@ fn random_weights_match_reference_ops() {
         |t: &bevdilation::Tensor, want: &[f32], tol: Tol, what: &str| common::assert_close(gpu, t, want, tol, what);
     check(&branch.normalized, &want_norm, Tol { abs: 0.0, rel: 0.0 }, "img.normalized (same two roundings)");
     // float32 convolutions with folded BNs against float64 loops: 1e-4 of the scale, as the golden.
-    check(&branch.fpn, &want_fpn, scaled(&want_fpn, 1e-4), "img.fpn");
+    check(&branch.fpn, &want_fpn, scaled_tol(&want_fpn, 1e-4, 1e-4), "img.fpn");
     check(&branch.depth_prob, &want_prob, Tol { abs: 1e-5, rel: 1e-4 }, "img.depth_prob");
-    check(&branch.context, &want_ctx, scaled(&want_ctx, 1e-4), "img.context");
+    check(&branch.context, &want_ctx, scaled_tol(&want_ctx, 1e-4, 1e-4), "img.context");
 }

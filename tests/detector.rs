@@ -14,29 +14,13 @@ use bevdilation::model::camera::CameraRig;
 use bevdilation::model::detector::{Detector, Frame};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::box_decode::Detections;
-use bevdilation::reference::{compare, Tol};
-use common::gpu;
+use bevdilation::reference::Tol;
+use common::{check_into, gpu, scaled_tol};
 use golden::Golden;
 
-/// The block tests' tolerance, relative to the tensor's scale: an independent float32
-/// implementation agrees to ~1e-6 relative per operator and ~1e-4 through deep stacks (golden
-/// README); here every tensor is downstream of the whole graph before it, summed in another order.
-fn scaled(want: &[f32]) -> Tol {
-    let m = want.iter().fold(0.0f32, |a, v| a.max(v.abs()));
-    Tol { abs: 1e-4 * m, rel: 1e-4 }
-}
-
-fn check(got: &[f32], want: &[f32], tol: Tol, what: &str, failures: &mut Vec<String>) {
-    match compare(got, want, tol) {
-        Ok(m) => {
-            eprintln!("{what}: max |err| {:.3e}, {:.3} of the tolerance", m.max_abs_err, m.ratio);
-            if m.ratio > 1.0 {
-                failures.push(format!("{what}: element {} is {} but expected {} ({tol:?})", m.index, m.got, m.want));
-            }
-        }
-        Err(e) => failures.push(format!("{what}: {e}")),
-    }
-}
+// Tolerances as the block tests': relative to the tensor's scale (`scaled_tol(w, 1e-4, 1e-4)`); an
+// independent float32 implementation agrees to ~1e-6 per operator and ~1e-4 through deep stacks (golden
+// README), and every tensor here is downstream of the whole graph before it, summed in another order.
 
 struct Case {
     g: Golden,
@@ -78,7 +62,7 @@ fn golden_case(case: &Case) {
         let (got, shape) = d.intermediate(gpu, name).unwrap();
         let (w, ws) = g.f32(&format!("expected/{name}"));
         assert_eq!(shape, ws, "{name} shape");
-        check(&got, &w, scaled(&w), name, &mut f);
+        check_into(&got, &w, scaled_tol(&w, 1e-4, 1e-4), name, &mut f);
     }
     // The encoder's BEV sites, both sides sorted by (b, z, y, x).
     let (coords, cs) = d.intermediate(gpu, "lidar.encoder_bev_coords").unwrap();
@@ -98,7 +82,7 @@ fn golden_case(case: &Case) {
     let (gc, gf) = sorted(&coords, &feats);
     let (wc, wf) = sorted(&want_coords, &want_feats);
     assert_eq!(gc, wc, "lidar.encoder_bev_coords");
-    check(&gf, &wf, scaled(&wf), "lidar.encoder_bev_features", &mut f);
+    check_into(&gf, &wf, scaled_tol(&wf, 1e-4, 1e-4), "lidar.encoder_bev_features", &mut f);
 
     // Every proposal before the range filter, then the kept ones (one readback in a frame).
     let (all, keep) = d.proposals(gpu).unwrap();
@@ -107,14 +91,14 @@ fn golden_case(case: &Case) {
     let want_keep: Vec<bool> = g.u8("expected/head.keep").0.iter().map(|&k| k != 0).collect();
     assert_eq!(keep, want_keep, "head.keep");
     let tol = Tol { abs: 1e-4, rel: 1e-4 };
-    check(&all.boxes.concat(), &want("head.boxes"), tol, "head.boxes", &mut f);
-    check(&all.scores, &want("head.scores"), tol, "head.scores", &mut f);
+    check_into(&all.boxes.concat(), &want("head.boxes"), tol, "head.boxes", &mut f);
+    check_into(&all.scores, &want("head.scores"), tol, "head.scores", &mut f);
 
     // Detections: labels exact, boxes and scores as the head test (values O(1)-O(10) metres).
     let labels: Vec<i32> = det.labels.iter().map(|&l| l as i32).collect();
     assert_eq!(labels, g.i32("expected/final.labels").0, "final.labels");
-    check(&det.boxes.concat(), &want("final.boxes"), tol, "final.boxes", &mut f);
-    check(&det.scores, &want("final.scores"), tol, "final.scores", &mut f);
+    check_into(&det.boxes.concat(), &want("final.boxes"), tol, "final.boxes", &mut f);
+    check_into(&det.scores, &want("final.scores"), tol, "final.scores", &mut f);
     assert!(f.is_empty(), "{} names off:\n{}", f.len(), f.join("\n"));
 }
 

@@ -16,7 +16,7 @@ use bevdilation::ops::box_decode::{BoxDecode, DecodeTensors, Detections, DET, RE
 use bevdilation::reference::box_decode::{decode, Geometry};
 use bevdilation::reference::{compare, Rng, Tol};
 use bevdilation::{DType, Gpu};
-use common::gpu;
+use common::{check_into, gpu};
 use golden::Golden;
 
 /// The golden README: ~1e-6 relative per operator, up to ~1e-4 through deep stacks. The head is ~8
@@ -26,20 +26,6 @@ const TOL: Tol = Tol { abs: 1e-4, rel: 1e-4 };
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// Checks `got` against `want`, prints the error, and returns the failure (if any) instead of panicking
-/// so that one run reports every name.
-fn check(got: &[f32], want: &[f32], tol: Tol, what: &str, failures: &mut Vec<String>) {
-    match compare(got, want, tol) {
-        Ok(m) => {
-            eprintln!("{what}: max |err| {:.3e}, {:.3} of the tolerance", m.max_abs_err, m.ratio);
-            if m.ratio > 1.0 {
-                failures.push(format!("{what}: element {} is {} but expected {} ({tol:?})", m.index, m.got, m.want));
-            }
-        }
-        Err(e) => failures.push(format!("{what}: {e}")),
-    }
 }
 
 fn check_int(got: &[i64], want: &[i64], what: &str, failures: &mut Vec<String>) {
@@ -80,13 +66,13 @@ fn run_case(g: &Golden, ego: bool) {
         ("head.dense_fuse_feat", &run.dense_fuse_feat),
         ("head.dense_heatmap", &run.dense_heatmap),
     ] {
-        check(&dl(t), &want(name), TOL, name, &mut f);
+        check_into(&dl(t), &want(name), TOL, name, &mut f);
     }
-    check(&dl(&run.nms), &want("head.heatmap_nms_flat"), TOL, "head.heatmap_nms_flat", &mut f);
+    check_into(&dl(&run.nms), &want("head.heatmap_nms_flat"), TOL, "head.heatmap_nms_flat", &mut f);
     let (class, cell) = (dlu(&run.class), dlu(&run.cell));
     check_int(&class, &want_i("head.proposal_class"), "head.proposal_class", &mut f);
     check_int(&cell, &want_i("head.proposal_index"), "head.proposal_index", &mut f);
-    check(
+    check_into(
         &columns(&dl(&run.query_lidar), c, 0..c),
         &want("head.query_feat_lidar"),
         TOL,
@@ -100,26 +86,38 @@ fn run_case(g: &Golden, ego: bool) {
         center[i] += (cell[i] as usize % head.nx) as f32 + 0.5;
         center[n + i] += (cell[i] as usize / head.nx) as f32 + 0.5;
     }
-    check(&center, &want("head.res.center"), TOL, "head.res.center", &mut f);
+    check_into(&center, &want("head.res.center"), TOL, "head.res.center", &mut f);
     for (name, r) in [("height", 2..3), ("dim", 3..6), ("rot", 6..8), ("vel", 8..10)] {
-        check(&columns(&reg, REG, r), &want(&format!("head.res.{name}")), TOL, &format!("head.res.{name}"), &mut f);
+        check_into(
+            &columns(&reg, REG, r),
+            &want(&format!("head.res.{name}")),
+            TOL,
+            &format!("head.res.{name}"),
+            &mut f,
+        );
     }
     check_int(&dlu(&run.query_cam), &want_i("head.query_cam"), "head.query_cam", &mut f);
     let cf = head.fpn_channels;
-    check(&columns(&dl(&run.query_img), cf, 0..cf), &want("head.query_feat_img"), TOL, "head.query_feat_img", &mut f);
+    check_into(
+        &columns(&dl(&run.query_img), cf, 0..cf),
+        &want("head.query_feat_img"),
+        TOL,
+        "head.query_feat_img",
+        &mut f,
+    );
     let ci = head.img_bev_channels;
     let qib = columns(&dl(&run.query_img_bev), ci, 0..ci);
-    check(&qib, &want("head.query_feat_img_bev"), TOL, "head.query_feat_img_bev", &mut f);
-    check(
+    check_into(&qib, &want("head.query_feat_img_bev"), TOL, "head.query_feat_img_bev", &mut f);
+    check_into(
         &columns(&dl(&run.query_fuse_feat), c, 0..c),
         &want("head.query_fuse_feat"),
         TOL,
         "head.query_fuse_feat",
         &mut f,
     );
-    check(&columns(&dl(&run.logits), ncls, 0..ncls), &want("head.res.heatmap"), TOL, "head.res.heatmap", &mut f);
+    check_into(&columns(&dl(&run.logits), ncls, 0..ncls), &want("head.res.heatmap"), TOL, "head.res.heatmap", &mut f);
     let qhs = dl(&run.qhs);
-    check(
+    check_into(
         &columns(&qhs, ncls, 0..ncls),
         &want("head.query_heatmap_score_all"),
         TOL,
@@ -127,12 +125,12 @@ fn run_case(g: &Golden, ego: bool) {
         &mut f,
     );
     let qhs1: Vec<f32> = (0..n).map(|i| qhs[i * ncls + class[i] as usize]).collect();
-    check(&qhs1, &want("head.query_heatmap_score"), TOL, "head.query_heatmap_score", &mut f);
+    check_into(&qhs1, &want("head.query_heatmap_score"), TOL, "head.query_heatmap_score", &mut f);
     let rows = gpu.download::<u32>(&run.rows).unwrap();
     let boxes: Vec<f32> = rows.chunks(ROW).flat_map(|r| r[..9].iter().map(|&w| f32::from_bits(w))).collect();
-    check(&boxes, &want("head.boxes"), TOL, "head.boxes", &mut f);
+    check_into(&boxes, &want("head.boxes"), TOL, "head.boxes", &mut f);
     let scores: Vec<f32> = rows.chunks(ROW).map(|r| f32::from_bits(r[9])).collect();
-    check(&scores, &want("head.scores"), TOL, "head.scores", &mut f);
+    check_into(&scores, &want("head.scores"), TOL, "head.scores", &mut f);
     check_int(
         &rows.chunks(ROW).map(|r| r[10] as i64).collect::<Vec<_>>(),
         &want_i("head.labels"),
@@ -143,8 +141,8 @@ fn run_case(g: &Golden, ego: bool) {
     check_int(&rows.chunks(ROW).map(|r| r[11] as i64).collect::<Vec<_>>(), &keep_want, "head.keep", &mut f);
     // The one readback a frame needs.
     let det = run.read_detections(gpu).unwrap();
-    check(&det.boxes.concat(), &want("final.boxes"), TOL, "final.boxes", &mut f);
-    check(&det.scores, &want("final.scores"), TOL, "final.scores", &mut f);
+    check_into(&det.boxes.concat(), &want("final.boxes"), TOL, "final.boxes", &mut f);
+    check_into(&det.scores, &want("final.scores"), TOL, "final.scores", &mut f);
     check_int(
         &det.labels.iter().map(|&l| l as i64).collect::<Vec<_>>(),
         &want_i("final.labels"),

@@ -13,21 +13,15 @@ use std::path::PathBuf;
 use bevdilation::model::sbdb::{ImgEncoder, Sbdb, SbdbLayer};
 use bevdilation::model::{Config, Weights};
 use bevdilation::reference::dcnv3::softmax_groups;
-use bevdilation::reference::{compare, sbdb as reference, Tol};
+use bevdilation::reference::{sbdb as reference, Tol};
 use bevdilation::{DType, Gpu, Tensor};
-use common::gpu;
+use common::{assert_slices_close, gpu};
 use golden::Golden;
 
 /// The README's expectation for an independent f32 implementation: ~1e-6 relative per operator,
 /// up to ~1e-4 through deep stacks. One SBDB layer is ~10 convolutions (K up to 288), two
 /// LayerNorm'd DCN blocks and two deconvolutions deep; values are O(1).
 const TOL: Tol = Tol { abs: 1e-4, rel: 1e-4 };
-
-fn assert_close(got: &[f32], want: &[f32], tol: Tol, what: &str) {
-    let m = compare(got, want, tol).unwrap_or_else(|e| panic!("{what}: {e}"));
-    eprintln!("{what}: max |err| {:.3e}, {:.3} of the tolerance", m.max_abs_err, m.ratio);
-    assert!(m.ratio <= 1.0, "{what}: element {} is {} but expected {} ({tol:?})", m.index, m.got, m.want);
-}
 
 fn setup() -> Option<(Golden, Config, Weights)> {
     let g = Golden::open()?;
@@ -64,7 +58,7 @@ fn golden_image_encoder() {
     for (l, f) in run.feats.iter().enumerate() {
         let (want, shape) = g.f32(&format!("expected/sbdb.img_feats.{l}"));
         assert_eq!(f.shape(), shape.as_slice());
-        assert_close(&gpu.download::<f32>(f).unwrap(), &want, TOL, &format!("img_feats.{l}"));
+        assert_slices_close(&gpu.download::<f32>(f).unwrap(), &want, TOL, &format!("img_feats.{l}"));
     }
 }
 
@@ -91,17 +85,17 @@ fn golden_sbdb_layers_gpu() {
         for (l, level) in run.dcn.iter().enumerate() {
             let (off, mask) = unpack(&gpu.download::<f32>(&level[0].dcn.offset_mask).unwrap(), sb.dcn_groups);
             let name = format!("sbdb.layer{i}.second{l}.1");
-            assert_close(&off, &g.f32(&format!("expected/{name}.offset")).0, TOL, &format!("{name}.offset"));
-            assert_close(&mask, &g.f32(&format!("expected/{name}.mask")).0, TOL, &format!("{name}.mask"));
+            assert_slices_close(&off, &g.f32(&format!("expected/{name}.offset")).0, TOL, &format!("{name}.offset"));
+            assert_slices_close(&mask, &g.f32(&format!("expected/{name}.mask")).0, TOL, &format!("{name}.mask"));
         }
-        assert_close(&gpu.download::<f32>(&out).unwrap(), &want, TOL, &format!("layer {i}: {name}"));
+        assert_slices_close(&gpu.download::<f32>(&out).unwrap(), &want, TOL, &format!("layer {i}: {name}"));
         let next = gpu.zeros(&shape, DType::F32).unwrap();
         let run = layer.kernels(gpu, &chained, &feats, &next).unwrap();
         gpu.run(&run.kernels()).unwrap();
         chained = next;
     }
     let (want, _) = g.f32("expected/sbdb.out");
-    assert_close(&gpu.download::<f32>(&chained).unwrap(), &want, TOL, "sbdb.out (layers chained)");
+    assert_slices_close(&gpu.download::<f32>(&chained).unwrap(), &want, TOL, "sbdb.out (layers chained)");
 }
 
 #[test]
@@ -120,19 +114,29 @@ fn golden_sbdb_layers_reference() {
         reference::sbdb_layer(&w, "pts_backbone.layers.0", &sb.strides, sb.dcn_groups, x, &feats).unwrap();
     for (l, level) in internals.iter().enumerate() {
         let name = format!("sbdb.layer0.second{l}.1");
-        assert_close(
+        assert_slices_close(
             &level[0].offset,
             &g.f32(&format!("expected/{name}.offset")).0,
             TOL,
             &format!("ref {name}.offset"),
         );
-        assert_close(&level[0].mask, &g.f32(&format!("expected/{name}.mask")).0, TOL, &format!("ref {name}.mask"));
+        assert_slices_close(
+            &level[0].mask,
+            &g.f32(&format!("expected/{name}.mask")).0,
+            TOL,
+            &format!("ref {name}.mask"),
+        );
     }
-    assert_close(&out.0, &g.f32("expected/sbdb.layer0.out").0, TOL, "ref sbdb.layer0.out");
+    assert_slices_close(&out.0, &g.f32("expected/sbdb.layer0.out").0, TOL, "ref sbdb.layer0.out");
     let (d, s) = g.f32("expected/img.bev");
     let img = reference::img_encoder(&w, "pts_backbone.img_layers.0", &sb.strides, (d, s.try_into().unwrap())).unwrap();
     for (l, f) in img.iter().enumerate() {
-        assert_close(&f.0, &g.f32(&format!("expected/sbdb.img_feats.{l}")).0, TOL, &format!("ref img_feats.{l}"));
+        assert_slices_close(
+            &f.0,
+            &g.f32(&format!("expected/sbdb.img_feats.{l}")).0,
+            TOL,
+            &format!("ref img_feats.{l}"),
+        );
     }
 }
 
@@ -148,6 +152,6 @@ fn golden_sbdb_cascade() {
     let run = sbdb.kernels(gpu, &lidar, &img, &out).unwrap();
     gpu.run(&run.kernels()).unwrap();
     let l0 = gpu.download::<f32>(&run.layer_outs[0]).unwrap();
-    assert_close(&l0, &g.f32("expected/sbdb.layer0.out").0, TOL, "cascade: sbdb.layer0.out");
-    assert_close(&gpu.download::<f32>(&out).unwrap(), &want, TOL, "cascade: sbdb.out");
+    assert_slices_close(&l0, &g.f32("expected/sbdb.layer0.out").0, TOL, "cascade: sbdb.layer0.out");
+    assert_slices_close(&gpu.download::<f32>(&out).unwrap(), &want, TOL, "cascade: sbdb.out");
 }

@@ -14,24 +14,13 @@ use bevdilation::model::svdb::Svdb;
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::Count;
 use bevdilation::reference::svdb_seq::{branch_keys, svdb_pos_input};
-use bevdilation::reference::{compare, Tol};
-use common::gpu;
+use common::{assert_slices_close, gpu, scaled_tol};
 use golden::Golden;
 
-/// An independent float32 implementation agrees to about 1e-6 relative per operator and ~1e-4
-/// through deep stacks (the golden README); sums (sparse accumulation, the scan) run in another
-/// order. Relative to the largest value of the tensor, as in tests/mamba.rs.
-fn golden_tol(want: &[f32]) -> Tol {
-    let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    Tol { abs: 1e-5 * scale, rel: 1e-4 }
-}
-
-fn check(name: &str, got: &[f32], want: &[f32], tol: Tol) {
-    let worst = compare(got, want, tol).unwrap_or_else(|e| panic!("{name}: {e}"));
-    eprintln!("golden {name}: worst abs error {:.3e} ({:.3}x the tolerance)", worst.max_abs_err, worst.ratio);
-    assert!(worst.ratio <= 1.0, "{name}: element {} is {}, golden {}", worst.index, worst.got, worst.want);
-}
-
+/// Tolerance of every float name: an independent float32 implementation agrees to about 1e-6
+/// relative per operator and ~1e-4 through deep stacks (the golden README); sums (sparse
+/// accumulation, the scan) run in another order. Relative to the tensor's largest value, as in
+/// tests/mamba.rs: `scaled_tol(want, 1e-5, 1e-4)`.
 fn run_case(g: &Golden) {
     let gpu = gpu();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -62,7 +51,7 @@ fn run_case(g: &Golden) {
     let dense = |name: &str, t: &bevdilation::gpu::Tensor| {
         let (want, _) = g.f32(&format!("expected/svdb.{name}"));
         let got: Vec<f32> = gpu.download(t).unwrap();
-        check(&format!("svdb.{name}"), &got[..want.len()], &want, golden_tol(&want));
+        assert_slices_close(&got[..want.len()], &want, scaled_tol(&want, 1e-5, 1e-4), &format!("golden svdb.{name}"));
     };
     dense("img_bev_enc", &run.img_bev_enc);
     dense("fg_logits", &run.fg_logits);
@@ -89,7 +78,12 @@ fn run_case(g: &Golden) {
     let sparse = |name: &str, t: &bevdilation::gpu::Tensor| {
         let (want, _) = g.f32(&format!("expected/svdb.{name}"));
         let got: Vec<f32> = gpu.download(t).unwrap();
-        check(&format!("svdb.{name}"), &sorted(&got[..n * c]), &want, golden_tol(&want));
+        assert_slices_close(
+            &sorted(&got[..n * c]),
+            &want,
+            scaled_tol(&want, 1e-5, 1e-4),
+            &format!("golden svdb.{name}"),
+        );
     };
     sparse("input_features", &run.input_features);
     sparse("conv_encoder_features", &run.conv_encoder_features);

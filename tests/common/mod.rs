@@ -23,7 +23,34 @@ pub fn gpu_without_subgroups() -> &'static Gpu {
 /// Downloads `t` and asserts it matches `want` within `tol`, naming `what` on failure.
 pub fn assert_close(gpu: &Gpu, t: &Tensor, want: &[f32], tol: Tol, what: &str) {
     let got: Vec<f32> = gpu.download(t).unwrap();
-    let worst = compare(&got, want, tol).unwrap_or_else(|e| panic!("{what}: {e}"));
+    assert_slices_close(&got, want, tol, what);
+}
+
+/// A tolerance relative to the tensor's scale: `abs = frac * max|want|`, `rel` as given (golden
+/// comparisons, where elements near zero have no relative precision of their own).
+pub fn scaled_tol(want: &[f32], frac: f32, rel: f32) -> Tol {
+    let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    Tol { abs: frac * scale, rel }
+}
+
+/// Compares `got` with `want`, prints the worst error, and records a failure in `failures` instead of
+/// panicking, so that one run reports every name.
+pub fn check_into(got: &[f32], want: &[f32], tol: Tol, what: &str, failures: &mut Vec<String>) {
+    match compare(got, want, tol) {
+        Ok(m) => {
+            eprintln!("{what}: max |err| {:.3e}, {:.3} of the tolerance", m.max_abs_err, m.ratio);
+            if m.ratio > 1.0 {
+                failures.push(format!("{what}: element {} is {} but expected {} ({tol:?})", m.index, m.got, m.want));
+            }
+        }
+        Err(e) => failures.push(format!("{what}: {e}")),
+    }
+}
+
+/// Asserts host values `got` match `want` within `tol`, printing the worst error.
+pub fn assert_slices_close(got: &[f32], want: &[f32], tol: Tol, what: &str) {
+    let worst = compare(got, want, tol).unwrap_or_else(|e| panic!("{what}: {e}"));
+    eprintln!("{what}: max |err| {:.3e}, {:.3} of the tolerance", worst.max_abs_err, worst.ratio);
     assert!(
         worst.ratio <= 1.0,
         "{what}: element {} is {} but the reference says {} (|err| = {}, {:.2}x the tolerance {tol:?})",

@@ -5,6 +5,7 @@
 
 pub mod calib;
 pub mod error;
+pub mod frame;
 pub mod gpu;
 pub mod model;
 pub mod ops;

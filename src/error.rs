@@ -24,6 +24,10 @@ pub enum Error {
     /// A weights file that does not match the config: every problem found, at once.
     #[error("{0}")]
     Weights(Box<crate::model::weights::WeightsReport>),
+    /// A dataset or results file that cannot be used (missing, malformed, inconsistent): the message names the
+    /// file and what is wrong.
+    #[error("{0}")]
+    Data(String),
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

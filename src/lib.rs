@@ -5,8 +5,10 @@
 
 pub mod calib;
 pub mod error;
+pub mod eval;
 pub mod gpu;
 pub mod model;
+pub mod nuscenes;
 pub mod ops;
 pub mod reference;
 

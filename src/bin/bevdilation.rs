@@ -4,6 +4,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use bevdilation::eval::{evaluate_files, DetectionConfig};
 use bevdilation::model::weights::{format_table, table};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::matmul::MatmulCore;
@@ -38,6 +39,42 @@ enum Command {
         #[arg(long, default_value = "")]
         prefix: String,
     },
+    /// Evaluate a detection results file (the official submission format) on a nuScenes split with the
+    /// official detection metric (nuscenes-devkit's `detection_cvpr_2019` rules): per-class AP at 0.5/1/2/4 m,
+    /// mATE, mASE, mAOE, mAVE, mAAE and NDS. Prints the table and writes DIR/metrics_summary.json in the
+    /// devkit's layout (undefined values as null).
+    Eval {
+        /// The results JSON (`{"meta": …, "results": {sample_token: [boxes]}}`).
+        #[arg(long)]
+        results: PathBuf,
+        /// The nuScenes dataset root (holding the version folder of JSON tables).
+        #[arg(long, value_name = "ROOT")]
+        nuscenes: PathBuf,
+        /// The dataset version folder, e.g. v1.0-mini or v1.0-trainval.
+        #[arg(long, default_value = "v1.0-trainval")]
+        version: String,
+        /// The split: train, val, test, mini_train, mini_val, train_detect, train_track, or a custom split
+        /// of ROOT/VERSION/splits.json.
+        #[arg(long, default_value = "val")]
+        split: String,
+        /// Where to write metrics_summary.json.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+}
+
+fn eval(results: &Path, root: &Path, version: &str, split: &str, out: &Path) -> Result<bool> {
+    let cfg = DetectionConfig::cvpr_2019();
+    let (metrics, counts) = evaluate_files(results, root, version, split, &cfg)?;
+    println!(
+        "{split} of {version}: {} of {} GT boxes and {} of {} predicted boxes kept after the range, points and \
+         bike-rack filters\n",
+        counts.gt_kept, counts.gt_loaded, counts.pred_kept, counts.pred_loaded
+    );
+    print!("{}", metrics.table());
+    metrics.write_summary(out)?;
+    println!("\nWrote {}", out.join("metrics_summary.json").display());
+    Ok(true)
 }
 
 fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
@@ -115,6 +152,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Devices => devices(),
         Command::Weights { config, check, prefix } => weights(&config, check.as_deref(), &prefix),
+        Command::Eval { results, nuscenes, version, split, out } => eval(&results, &nuscenes, &version, &split, &out),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -347,3 +347,38 @@ fn cli_eval_writes_the_summary() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("another split"));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn reader_links_the_tables_like_the_devkit() {
+    let nusc = NuScenes::load(root(), VERSION).unwrap();
+    assert_eq!(nusc.scene.len(), 3);
+    assert_eq!(nusc.samples_of_scenes(&["scene-0103".into(), "scene-0916".into()]).len(), 10);
+    let s = &nusc.sample[0];
+    let lidar = nusc.key_data(s, "LIDAR_TOP").unwrap();
+    assert!(lidar.is_key_frame && lidar.filename.starts_with("samples/LIDAR_TOP/"), "the key frame, not the sweep");
+    assert_eq!(nusc.sensor_of(lidar).modality, "lidar");
+    let cam = nusc.key_data(s, "CAM_FRONT").unwrap();
+    assert_eq!(nusc.calibrated_sensor_of(cam).camera_intrinsic.len(), 3);
+    assert_ne!(nusc.ego_pose_of(lidar).translation, nusc.ego_pose_of(cam).translation);
+    assert!(nusc.annotations(s).all(|a| a.sample_token == s.token));
+    let lone = nusc.sample_annotation.iter().find(|a| a.prev.is_empty() && a.next.is_empty()).unwrap();
+    assert!(nusc.box_velocity(lone, 1.5)[0].is_nan(), "no neighbours, no velocity");
+    let mid = nusc.sample_annotation.iter().find(|a| !a.prev.is_empty() && !a.next.is_empty()).unwrap();
+    assert!(nusc.box_velocity(mid, 1.5).iter().all(|v| v.is_finite()));
+    assert!(nusc.category_name(mid).contains('.') || nusc.category_name(mid) == "animal");
+
+    // A dangling token is an error naming the record and the field.
+    let dir = scratch("dangling");
+    std::fs::create_dir_all(dir.join(VERSION)).unwrap();
+    for t in std::fs::read_dir(root().join(VERSION)).unwrap() {
+        let p = t.unwrap().path();
+        std::fs::copy(&p, dir.join(VERSION).join(p.file_name().unwrap())).unwrap();
+    }
+    let path = dir.join(VERSION).join("sample_data.json");
+    let mut rows: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    rows[0]["ego_pose_token"] = Value::from("nowhere");
+    std::fs::write(&path, serde_json::to_string(&rows).unwrap()).unwrap();
+    let e = err_text(NuScenes::load(&dir, VERSION));
+    assert!(e.contains("ego_pose_token") && e.contains("nowhere") && e.contains("does not exist"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

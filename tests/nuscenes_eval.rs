@@ -296,6 +296,24 @@ fn export_matches_the_original_format_bbox() {
     let still = SubmissionBox::from_ego_box("tok", &[0.0; 9], 0.5, "car", t, rot).unwrap();
     assert_eq!(still.attribute_name, "vehicle.parked");
 
+    // A tilted ego pose, against nuscenes-devkit's Box.rotate/translate as the original `_format_bbox` calls them
+    // (numbers printed by devkit 1.2.0 / pyquaternion 0.9.9 for this input).
+    let rot = [0.9020771689863955, 0.02004615931080879, -0.010023079655404395, 0.43099242518238895];
+    let ego = [12.5, -3.25, -1.5, 4.5, 1.9, 1.6, 0.7, 0.15, -0.1];
+    let b2 = SubmissionBox::from_ego_box("tok", &ego, 0.5, "bicycle", [411.3, 1180.7, 0.0], rot).unwrap();
+    let close9 = |a: &[f64], w: &[f64]| a.iter().zip(w).all(|(a, w)| (a - w).abs() < 1e-9);
+    assert!(
+        close9(&b2.translation, &[421.6832630098453, 1188.441912798875, -1.1459212376933894]),
+        "{:?}",
+        b2.translation
+    );
+    assert!(close9(
+        &b2.rotation,
+        &[0.6996003240603461, 0.015393923113266837, -0.016289191510806683, 0.7141828028913645]
+    ));
+    assert!(close9(&b2.velocity, &[0.17204139530000037, 0.05380751826400519]), "{:?}", b2.velocity);
+    assert_eq!(b2.attribute_name, "cycle.without_rider", "global speed 0.18 m/s");
+
     let attr = |c: &str, s: f64| default_attribute(c, s).unwrap();
     assert_eq!([attr("pedestrian", 0.1), attr("pedestrian", 1.0)], ["pedestrian.standing", "pedestrian.moving"]);
     assert_eq!([attr("bus", 0.1), attr("bus", 1.0)], ["vehicle.stopped", "vehicle.moving"]);

@@ -217,7 +217,7 @@ pub fn split_sample_tokens(nusc: &NuScenes, split: &str) -> Result<Vec<String>> 
     Ok(tokens)
 }
 
-/// xy distance of `translation` from the ego pose of the sample's key LIDAR_TOP reading.
+/// The translation of the ego pose of the sample's key LIDAR_TOP reading (the devkit measures class ranges from it).
 fn ego_pose_translation(nusc: &NuScenes, token: &str) -> Result<[f64; 3]> {
     let sample =
         nusc.sample_by_token(token).ok_or_else(|| Error::Data(format!("sample {token} is not in the tables")))?;

@@ -5,9 +5,11 @@
 
 pub mod calib;
 pub mod error;
+pub mod eval;
 pub mod frame;
 pub mod gpu;
 pub mod model;
+pub mod nuscenes;
 pub mod ops;
 pub mod reference;
 

@@ -3,6 +3,7 @@
 //! Layers, bottom up: [`gpu`] (adapter, tensors, pipelines, recording, timing), [`ops`] (one typed
 //! launcher per WGSL shader), [`reference`] (the plain-Rust CPU oracle every shader is tested against).
 
+pub mod bev_png;
 pub mod calib;
 pub mod error;
 pub mod frame;

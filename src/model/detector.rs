@@ -8,18 +8,27 @@
 //! submission and reads back only the detections (one download). Every data-dependent size (points,
 //! voxels, encoder sites, dilated voxels, kept boxes) stays on the GPU as a device count: there is no
 //! other host sync in a frame.
+//!
+//! The readback buffer is `[report words | detections]`: the last kernels of a frame copy the
+//! voxelizer's, the encoder's and the dilation's counters in front of the kept boxes, so
+//! [`Detections::report`] ([`FrameReport`]: NaN/Inf points, points out of range, voxels over
+//! `max_voxels`, ...) arrives with the boxes in the same download. [`Detector::dump_intermediates`]
+//! writes every named intermediate to one safetensors file (host syncs: for debugging, not a frame).
 
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
 use crate::model::camera::{CameraBranch, CameraKernels, CameraRig};
 use crate::model::config::Config;
+use crate::model::dump::{coords_order, write_safetensors, HostTensor};
 use crate::model::head::{Head, HeadRun};
 use crate::model::params::Params;
+use crate::model::report::{FrameReport, FIXED_WORDS};
 use crate::model::sbdb::{Sbdb, SbdbCascadeRun};
 use crate::model::sparse_encoder::SparseEncoder;
 use crate::model::svdb::{Svdb, SvdbRun};
 use crate::ops::box_decode::{Detections, ROW};
-use crate::ops::voxelize::{VoxelStats, Voxelize, VoxelizeDesc};
+use crate::ops::copy::copy;
+use crate::ops::voxelize::{VoxelStats, Voxelize, VoxelizeDesc, STATS};
 use crate::ops::{Count, Passes};
 
 const OP: &str = "detector";
@@ -33,11 +42,12 @@ pub struct Frame<'a> {
     pub image_shape: [usize; 4],
 }
 
-/// A named intermediate: the tensor and, for sparse tensors, the device count of its valid rows.
+/// A named intermediate: the tensor and, for sparse tensors, the device count of its valid rows and
+/// the name of their coordinates (the dump sorts the rows by them).
 struct Named {
     name: String,
     tensor: Tensor,
-    count: Option<Tensor>,
+    count: Option<(Tensor, String)>,
 }
 
 /// The prepared detector for one config, weights and camera rig.
@@ -57,6 +67,10 @@ pub struct Detector {
     sbdb_run: SbdbCascadeRun,
     _head: Head,
     head_run: HeadRun,
+    /// The frame's one readback, `[report words | 1 + 11 P detections]`, and the copies filling it.
+    frame_out: Tensor,
+    report_words: usize,
+    report_run: Vec<Kernel>,
     named: Vec<Named>,
 }
 
@@ -97,6 +111,22 @@ impl Detector {
         let head = Head::load(gpu, weights, &cfg)?;
         let head_run = head.kernels(gpu, &sbdb_out, &camera.bev, &camera.fpn, &rig.keyego)?;
 
+        // The report words in front of the detections (layout: model::report::FIXED_WORDS).
+        let dropped = encoder.dropped();
+        let report_words = FIXED_WORDS + dropped.len();
+        let det_words = head_run.detections.numel();
+        let frame_out = gpu.zeros(&[report_words + det_words], DType::U32)?;
+        let at = |offset: usize, len: usize| frame_out.view(offset, &[len]);
+        let mut report_run = vec![
+            copy(gpu, voxelize.stats(), &at(0, STATS)?)?,
+            copy(gpu, &bev.count, &at(STATS, 1)?)?,
+            copy(gpu, svdb_run.dilation_stats(), &at(STATS + 1, 5)?)?,
+        ];
+        for (i, d) in dropped.iter().enumerate() {
+            report_run.push(copy(gpu, d, &at(FIXED_WORDS + i, 1)?)?);
+        }
+        report_run.push(copy(gpu, &head_run.detections, &at(report_words, det_words)?)?);
+
         let mut named = Vec::new();
         let mut dense =
             |name: &str, t: &Tensor| named.push(Named { name: name.to_string(), tensor: t.clone(), count: None });
@@ -117,15 +147,17 @@ impl Detector {
         dense("head.shared_feat", &head_run.shared_feat);
         dense("head.dense_fuse_feat", &head_run.dense_fuse_feat);
         dense("head.dense_heatmap", &head_run.dense_heatmap);
-        let mut sparse = |name: &str, t: &Tensor, count: &Tensor| {
-            named.push(Named { name: name.to_string(), tensor: t.clone(), count: Some(count.clone()) })
+        let mut sparse = |name: &str, t: &Tensor, count: &Tensor, coords: &str| {
+            let count = Some((count.clone(), coords.to_string()));
+            named.push(Named { name: name.to_string(), tensor: t.clone(), count })
         };
-        sparse("lidar.voxel_coords", voxelize.coords(), &voxel_count);
-        sparse("lidar.voxel_features", voxelize.features(), &voxel_count);
-        sparse("lidar.voxel_num_points", voxelize.num_points(), &voxel_count);
+        sparse("lidar.voxel_coords", voxelize.coords(), &voxel_count, "lidar.voxel_coords");
+        sparse("lidar.voxel_features", voxelize.features(), &voxel_count, "lidar.voxel_coords");
+        sparse("lidar.voxel_num_points", voxelize.num_points(), &voxel_count, "lidar.voxel_coords");
         for (name, t) in encoder.outputs() {
-            sparse(&format!("lidar.{name}_coords"), &t.coords, &t.count);
-            sparse(&format!("lidar.{name}_features"), &t.features, &t.count);
+            let coords = format!("lidar.{name}_coords");
+            sparse(&coords, &t.coords, &t.count, &coords);
+            sparse(&format!("lidar.{name}_features"), &t.features, &t.count, &coords);
         }
         let n = svdb_run.count();
         for (name, t) in [
@@ -138,7 +170,7 @@ impl Detector {
             ("mamba_bwd", &svdb_run.mamba_bwd),
             ("features", &svdb_run.features),
         ] {
-            sparse(&format!("svdb.{name}"), t, &n);
+            sparse(&format!("svdb.{name}"), t, &n, "svdb.input_coords");
         }
         Ok(Detector {
             cfg,
@@ -156,6 +188,9 @@ impl Detector {
             sbdb_run,
             _head: head,
             head_run,
+            frame_out,
+            report_words,
+            report_run,
             named,
         })
     }
@@ -172,7 +207,7 @@ impl Detector {
     }
 
     /// Every kernel of a frame in execution order (one submission): camera branch, voxelization,
-    /// sparse encoder, SVDB, SBDB, head.
+    /// sparse encoder, SVDB, SBDB, head, then the copies into the readback buffer.
     pub fn kernels(&self) -> Vec<&Kernel> {
         let mut ks = self.camera_run.all();
         ks.extend(self.voxelize_run.kernels());
@@ -180,11 +215,12 @@ impl Detector {
         ks.extend(self.svdb_run.kernels());
         ks.extend(self.sbdb_run.kernels());
         ks.extend(self.head_run.kernels());
+        ks.extend(&self.report_run);
         ks
     }
 
-    /// Checks `frame` and writes it into the input buffers.
-    fn upload(&self, gpu: &Gpu, frame: &Frame) -> Result<()> {
+    /// Checks `frame` and writes it into the input buffers; returns its number of points.
+    fn upload(&self, gpu: &Gpu, frame: &Frame) -> Result<usize> {
         let f = self.cfg.lidar.point_features;
         if !frame.points.len().is_multiple_of(f) {
             return shape_err(OP, format!("{} point values are not rows of {f} features", frame.points.len()));
@@ -208,16 +244,28 @@ impl Detector {
             gpu.write(&self.points.view(0, &[n, f])?, frame.points)?;
         }
         gpu.write(&self.point_count, &[n as u32])?;
-        gpu.write(&self.camera.images, frame.images)
+        gpu.write(&self.camera.images, frame.images)?;
+        Ok(n)
     }
 
     /// Runs the frame: the inputs written into the prepared buffers, every kernel in one submission,
-    /// then the one readback of the kept boxes (`final.*`). Zero points run the camera path alone
-    /// (no voxels; the SVDB may still add voxels from the image foreground).
+    /// then the one readback of the kept boxes (`final.*`) with the frame's [`FrameReport`] in
+    /// [`Detections::report`]. Zero points run the camera path alone (no voxels; the SVDB may still
+    /// add voxels from the image foreground). Points with a NaN/Inf coordinate or outside the range are
+    /// dropped and counted; more points than [`Detector::max_points`] are an error (never truncated).
     pub fn detect(&self, gpu: &Gpu, frame: &Frame) -> Result<Detections> {
-        self.upload(gpu, frame)?;
+        let n = self.upload(gpu, frame)?;
         gpu.run(&self.kernels())?;
-        self.head_run.read_detections(gpu)
+        self.read_frame(gpu, n as u32)
+    }
+
+    /// Parses the readback buffer: the report words, then the detections.
+    fn read_frame(&self, gpu: &Gpu, points: u32) -> Result<Detections> {
+        let words = gpu.download::<u32>(&self.frame_out)?;
+        let (report, detections) = words.split_at(self.report_words);
+        let mut d = Detections::from_words(detections)?;
+        d.report = FrameReport::from_words(points, report);
+        Ok(d)
     }
 
     /// The last frame's voxelization counters (points outside the range, non-finite, voxels over
@@ -251,22 +299,77 @@ impl Detector {
     /// tensors converted: coordinates, masks and keys below 2^24 are exact). Sparse tensors hold their
     /// valid rows only (reading the device count is a host sync: for tests and debugging).
     pub fn intermediate(&self, gpu: &Gpu, name: &str) -> Result<(Vec<f32>, Vec<usize>)> {
+        let t = self.host_intermediate(gpu, name)?;
+        Ok((t.to_f32(), t.shape))
+    }
+
+    /// [`Detector::intermediate`] in the tensor's own type: f32, or i32 for the integer tensors (u32
+    /// masks, counts and keys are below 2^31). Rows in the detector's order.
+    pub fn host_intermediate(&self, gpu: &Gpu, name: &str) -> Result<HostTensor> {
         let Some(n) = self.named.iter().find(|n| n.name == name) else {
             return shape_err(OP, format!("no intermediate `{name}`; known: {}", self.intermediate_names().join(", ")));
         };
         let mut t = n.tensor.clone();
-        if let Some(count) = &n.count {
+        if let Some((count, _)) = &n.count {
             let rows = (gpu.download::<u32>(count)?[0] as usize).min(t.shape()[0]);
             let mut shape = t.shape().to_vec();
             shape[0] = rows;
             t = t.view(0, &shape)?;
         }
-        let values = match t.dtype() {
-            DType::F32 => gpu.download::<f32>(&t)?,
-            DType::I32 => gpu.download::<i32>(&t)?.into_iter().map(|v| v as f32).collect(),
-            DType::U32 => gpu.download::<u32>(&t)?.into_iter().map(|v| v as f32).collect(),
+        let shape = t.shape().to_vec();
+        Ok(match t.dtype() {
+            DType::F32 => HostTensor::f32(name, shape, gpu.download::<f32>(&t)?),
+            DType::I32 => HostTensor::i32(name, shape, gpu.download::<i32>(&t)?),
+            DType::U32 => {
+                HostTensor::i32(name, shape, gpu.download::<u32>(&t)?.into_iter().map(|v| v as i32).collect())
+            }
             other => return shape_err(OP, format!("`{name}` is {other:?}")),
-        };
-        Ok((values, t.shape().to_vec()))
+        })
+    }
+
+    /// Every named intermediate of the last [`Detector::detect`] (ARCHITECTURE.md §7) as host tensors,
+    /// as `--dump` writes them: sparse tensors with their valid rows only, sorted by their `(b, z, y, x)`
+    /// coordinates; `svdb.coords` (= `svdb.input_coords`: the refinement keeps the voxels); every
+    /// proposal before the range filter (`head.boxes [P, 9]`, `head.scores`, `head.labels`,
+    /// `head.keep`) and the kept ones (`final.boxes/scores/labels`). Host syncs: for debugging.
+    pub fn host_intermediates(&self, gpu: &Gpu) -> Result<Vec<HostTensor>> {
+        let mut out = Vec::new();
+        let mut orders: Vec<(String, Vec<usize>)> = Vec::new();
+        for n in &self.named {
+            let mut t = self.host_intermediate(gpu, &n.name)?;
+            if let Some((_, coords)) = &n.count {
+                if !orders.iter().any(|(c, _)| c == coords) {
+                    let order = coords_order(&self.host_intermediate(gpu, coords)?)?;
+                    orders.push((coords.clone(), order));
+                }
+                let order = &orders.iter().find(|(c, _)| c == coords).expect("pushed above").1;
+                t = t.permute_rows(order)?;
+            }
+            if t.name == "svdb.input_coords" {
+                out.push(HostTensor { name: "svdb.coords".to_string(), ..t.clone() });
+            }
+            out.push(t);
+        }
+        let (all, keep) = self.proposals(gpu)?;
+        let p = all.labels.len();
+        let labels = |d: &Detections| d.labels.iter().map(|&l| l as i32).collect::<Vec<_>>();
+        out.push(HostTensor::f32("head.boxes", vec![p, 9], all.boxes.concat()));
+        out.push(HostTensor::f32("head.scores", vec![p], all.scores.clone()));
+        out.push(HostTensor::i32("head.labels", vec![p], labels(&all)));
+        out.push(HostTensor::i32("head.keep", vec![p], keep.iter().map(|&k| k as i32).collect()));
+        let det = self.read_frame(gpu, 0)?;
+        let k = det.labels.len();
+        out.push(HostTensor::f32("final.boxes", vec![k, 9], det.boxes.concat()));
+        out.push(HostTensor::f32("final.scores", vec![k], det.scores.clone()));
+        out.push(HostTensor::i32("final.labels", vec![k], labels(&det)));
+        Ok(out)
+    }
+
+    /// Writes [`Detector::host_intermediates`] of the last frame to one safetensors file at `path`
+    /// (`--dump`); returns the names written.
+    pub fn dump_intermediates(&self, gpu: &Gpu, path: &std::path::Path) -> Result<Vec<String>> {
+        let tensors = self.host_intermediates(gpu)?;
+        write_safetensors(path, &tensors)?;
+        Ok(tensors.into_iter().map(|t| t.name).collect())
     }
 }

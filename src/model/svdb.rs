@@ -139,6 +139,10 @@ impl SvdbRun {
     pub fn fg_mask(&self) -> &Tensor {
         self.dilate.fg_mask()
     }
+    /// `[5]` u32 dilation counters on the GPU (the fields of [`DilateStats`] in order).
+    pub fn dilation_stats(&self) -> &Tensor {
+        self.dilate.stats()
+    }
     /// The dilation's counters (`added` is `svdb.num_added`); reading them is a host sync.
     pub fn read_stats(&self, gpu: &Gpu) -> Result<DilateStats> {
         self.dilate.read_stats(gpu)

@@ -7,6 +7,7 @@ use super::matmul::idx;
 use super::{run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::model::report::FrameReport;
 use crate::reference::box_decode::Geometry;
 use crate::reference::{Rng, Tol};
 
@@ -164,6 +165,9 @@ pub struct Detections {
     pub boxes: Vec<[f32; 9]>,
     pub scores: Vec<f32>,
     pub labels: Vec<u32>,
+    /// What the frame lost on the way (read back with the boxes by `Detector::detect`; all zero when
+    /// the detections come from the head alone).
+    pub report: FrameReport,
 }
 
 impl Detections {

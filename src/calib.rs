@@ -54,10 +54,18 @@ impl CameraCalib {
         if !finite {
             return Err(Error::Invalid(format!("{what}: calibration has a NaN or infinite value")));
         }
-        inverse3(&self.intrinsics).map_err(|e| Error::Invalid(format!("{what}: intrinsics {e}")))?;
-        inverse3(&self.post_rot).map_err(|e| Error::Invalid(format!("{what}: post_rot {e}")))?;
-        inverse_affine(&self.sensor2ego).map_err(|e| Error::Invalid(format!("{what}: sensor2ego {e}")))?;
+        inverse3(&self.intrinsics).map_err(|e| named(e, &format!("{what}: intrinsics")))?;
+        inverse3(&self.post_rot).map_err(|e| named(e, &format!("{what}: post_rot")))?;
+        inverse_affine(&self.sensor2ego).map_err(|e| named(e, &format!("{what}: sensor2ego")))?;
         Ok(())
+    }
+}
+
+/// `e` (a matrix error) prefixed with what the matrix is: `"{what} is singular ..."`.
+pub fn named(e: Error, what: &str) -> Error {
+    match e {
+        Error::Invalid(m) => Error::Invalid(format!("{what} {m}")),
+        e => Error::Invalid(format!("{what}: {e}")),
     }
 }
 

@@ -167,17 +167,18 @@ fn frame_report_and_bad_frames() {
     cams[1].intrinsics = [[0.0; 3]; 3];
     let err = case.detector(config(), &cams, 8).err().expect("singular intrinsics accepted").to_string();
     eprintln!("singular intrinsics: {err}");
-    assert!(err.contains("intrinsics"), "{err}");
+    assert!(err.contains("camera 1: intrinsics is singular"), "{err}");
     let mut cams = case.g.cameras();
     cams[0].sensor2ego[1] = [0.0; 4];
     let err = case.detector(config(), &cams, 8).err().expect("singular sensor2ego accepted").to_string();
     eprintln!("singular sensor2ego: {err}");
-    assert!(err.contains("sensor2ego"), "{err}");
+    assert!(err.contains("camera 0: sensor2ego is singular"), "{err}");
     let mut pose = [[0.0f64; 4]; 4];
     pose[3][3] = 1.0;
     let poses = [pose, pose];
-    let err = CameraRig::new(&case.g.cameras(), Some(&poses)).err().expect("singular ego2global accepted");
+    let err = CameraRig::new(&case.g.cameras(), Some(&poses)).err().expect("singular ego2global accepted").to_string();
     eprintln!("singular ego2global: {err}");
+    assert!(err.contains("ego2global of camera 0") && err.contains("singular"), "{err}");
 }
 
 /// `--dump` after the golden frame, read back with the `safetensors` crate; then the BEV picture.

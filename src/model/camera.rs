@@ -7,7 +7,7 @@
 //! all cameras (kernels in one submission run in order), so no buffer holds more than one camera's
 //! activations: six nuScenes cameras' ResNet activations would exceed a 128 MiB storage binding.
 
-use crate::calib::{sensor2keyego, CameraCalib, Mat4};
+use crate::calib::{named, sensor2keyego, CameraCalib, Mat4};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
 use crate::model::config::{Config, LIDAR_INPUT_NET_WIDTHS};
@@ -45,7 +45,10 @@ impl CameraRig {
                 }
                 let mut out = Vec::with_capacity(cams.len());
                 for (cam, pose) in cams.iter().zip(poses) {
-                    out.push(CameraCalib { sensor2ego: sensor2keyego(&poses[0], pose, &cam.sensor2ego)?, ..*cam });
+                    // The key pose's is the only inverse taken.
+                    let sensor2ego = sensor2keyego(&poses[0], pose, &cam.sensor2ego)
+                        .map_err(|e| named(e, &format!("{OP}: ego2global of camera 0 (the key pose)")))?;
+                    out.push(CameraCalib { sensor2ego, ..*cam });
                 }
                 out
             }

@@ -283,9 +283,11 @@ fn view(scene: &BevScene, longest: usize) -> View {
     }
 }
 
-/// The four corners of a box in pixels (front-left, front-right, back-right, back-left) and the
-/// front-edge midpoint.
-fn corners(v: &View, b: &[f32; 9]) -> ([(f32, f32); 4], (f32, f32), (f32, f32)) {
+/// A box in pixels: its four corners (front-left, front-right, back-right, back-left), its centre and
+/// its front-edge midpoint.
+type Outline = ([(f32, f32); 4], (f32, f32), (f32, f32));
+
+fn corners(v: &View, b: &[f32; 9]) -> Outline {
     let (cx, cy, dx, dy, yaw) = (b[0], b[1], b[3], b[4], b[6]);
     let (s, c) = yaw.sin_cos();
     let at = |l: f32, w: f32| v.pixel(cx + c * l - s * w, cy + s * l + c * w);

@@ -6,6 +6,7 @@
 //! - `--dump`: every named intermediate in one safetensors file, read back with the `safetensors`
 //!   crate and compared to `Detector::intermediate` and to the golden file;
 //! - the BEV picture of the golden frame (written to the test's target tmpdir for a look).
+//!
 //! Skips without the golden file.
 mod common;
 #[path = "support/golden.rs"]
@@ -176,7 +177,7 @@ fn frame_report_and_bad_frames() {
     let mut pose = [[0.0f64; 4]; 4];
     pose[3][3] = 1.0;
     let poses = [pose, pose];
-    let err = CameraRig::new(&case.g.cameras(), Some(&poses)).err().expect("singular ego2global accepted").to_string();
+    let err = CameraRig::new(&case.g.cameras(), Some(&poses)).expect_err("singular ego2global accepted").to_string();
     eprintln!("singular ego2global: {err}");
     assert!(err.contains("ego2global of camera 0") && err.contains("singular"), "{err}");
 }

@@ -57,7 +57,7 @@ impl HostTensor {
         if order.len() != rows || order.iter().any(|&i| i >= rows) {
             return shape_err("dump", format!("{}: an order of {} rows for {rows}", self.name, order.len()));
         }
-        let width = if rows == 0 { 0 } else { self.len() / rows };
+        let width = self.len().checked_div(rows).unwrap_or(0);
         fn pick<T: Copy>(v: &[T], order: &[usize], width: usize) -> Vec<T> {
             order.iter().flat_map(|&i| v[i * width..(i + 1) * width].iter().copied()).collect()
         }

@@ -46,7 +46,6 @@ fn permute_bench(c: &mut Criterion) {
         bench(&format!("scatter-{pname}"), &scatter(&gpu, &xt, &pt, n, false, &out).unwrap(), moved);
     }
     bench("reverse", &reverse(&gpu, &xt, n, &out).unwrap(), 2 * n * ch * 4);
-    drop(bench);
     group.finish();
 }
 

@@ -13,6 +13,7 @@ fn cores(gpu: &Gpu) -> Vec<MatmulCore> {
     MatmulCore::available(gpu)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn check_product(gpu: &Gpu, core: MatmulCore, g: usize, m: usize, n: usize, k: usize, ta: bool, tb: bool, seed: u64) {
     let mut rng = Rng::new(seed);
     let a = rng.vec(g * m * k, -1.0, 1.0);

@@ -47,7 +47,7 @@ fn official() -> Official {
     let t = numbers_after(json, "rank4_table");
     assert_eq!(t.len(), 256);
     let s = numbers_after(json, "rank8_samples");
-    assert!(s.len() % 3 == 0 && !s.is_empty());
+    assert!(s.len().is_multiple_of(3) && !s.is_empty());
     Official {
         rank4: t.chunks(16).map(|r| r.to_vec()).collect(),
         rank8: s.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
@@ -189,7 +189,7 @@ fn counts_sizes_and_views() {
     gpu.run(&[&hilbert(gpu, &empty, 8, 0, &no_keys).unwrap()]).unwrap();
     // Windows: coords rows 3..13 of a bigger tensor, keys written from element 5.
     let big = gpu.upload(&rows(&cells[..20]), &[20, 4]).unwrap();
-    let out = gpu.upload(&vec![9u32; 20], &[20]).unwrap();
+    let out = gpu.upload(&[9u32; 20], &[20]).unwrap();
     let k = hilbert(gpu, &big.view(12, &[10, 4]).unwrap(), 8, 10, &out.view(5, &[10]).unwrap()).unwrap();
     gpu.run(&[&k]).unwrap();
     let mut want = vec![9u32; 20];

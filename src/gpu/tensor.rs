@@ -112,7 +112,7 @@ impl Tensor {
 
 impl Gpu {
     fn alloc(&self, bytes: u64, label: &str, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
-        let max = self.limits().max_storage_buffer_binding_size as u64;
+        let max = self.limits().max_storage_buffer_binding_size;
         if bytes > max {
             return Err(Error::Limit {
                 op: "tensor allocation",
@@ -172,7 +172,7 @@ impl Gpu {
         let bytes = bytemuck::cast_slice::<T, u8>(data);
         let start = (t.offset * t.dtype.size()) as u64;
         // Queue writes move whole 4-byte words; only f16 tensors can end mid-word.
-        if start % 4 != 0 || bytes.len() % 4 != 0 {
+        if !start.is_multiple_of(4) || !bytes.len().is_multiple_of(4) {
             return Err(Error::Invalid("write: f16 windows must start and end on 4-byte boundaries".into()));
         }
         if bytes.is_empty() {

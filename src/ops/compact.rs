@@ -69,7 +69,7 @@ impl Compact {
         let mut list = self.scan.build(gpu, &job)?;
         let offsets = self.scan.block_offsets();
         let vals = values.unwrap_or(flags);
-        let aligned = job.aligned() && vals.offset() % 4 == 0;
+        let aligned = job.aligned() && vals.offset().is_multiple_of(4);
         let pl =
             pipeline(gpu, (&SHADER, &SHADER_PORTABLE), 256, "compact_down", &[("ALIGNED", aligned as u32 as f64)])?;
         let p = job.params(0, flags, out, offsets, values);

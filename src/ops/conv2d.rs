@@ -47,8 +47,8 @@ impl Conv2dDesc {
 
     fn validate(&self) -> Result<()> {
         let ok = self.groups > 0
-            && self.cin % self.groups == 0
-            && self.cout % self.groups == 0
+            && self.cin.is_multiple_of(self.groups)
+            && self.cout.is_multiple_of(self.groups)
             && self.cin > 0
             && self.cout > 0
             && self.kernel.iter().chain(&self.stride).chain(&self.dilation).all(|&v| v > 0);

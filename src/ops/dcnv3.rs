@@ -159,7 +159,8 @@ fn launch(
         }
     }
     let cg = c / cfg.groups;
-    let lanes = if cg % 4 == 0 && v.offset() % 4 == 0 && out.offset() % 4 == 0 { 4 } else { 1 };
+    let lanes =
+        if cg.is_multiple_of(4) && v.offset().is_multiple_of(4) && out.offset().is_multiple_of(4) { 4 } else { 1 };
     let group_elems = cg / lanes;
     let max_e = cfg.elems_per_thread.unwrap_or(4);
     let chunks = group_elems.div_ceil(max_e);

@@ -40,6 +40,8 @@ impl DepthMapKernels {
 impl DepthMap {
     /// `cams` with their own `sensor2ego`; `input_hw` the network input size `[H_in, W_in]`;
     /// `depth` the kept range `[d0, d1)` (`0 < d0 < d1`, from `camera.depth_bins`).
+    // The matrix products read clearest with row and column indices.
+    #[allow(clippy::needless_range_loop)]
     pub fn new(cams: &[CameraCalib], input_hw: [usize; 2], depth: [f64; 2]) -> Result<DepthMap> {
         const OP: &str = "depth_map";
         if cams.is_empty() || cams.len() > MAX_CAMERAS {

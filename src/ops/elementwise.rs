@@ -69,7 +69,7 @@ fn launch(gpu: &Gpu, op: BinaryOp, act: Act, a: &Tensor, b: &Tensor, b_inner: us
     if out.numel() != n {
         return shape_err(OP, format!("output has {} elements, input {:?} has {n}", out.numel(), a.shape()));
     }
-    if op != BinaryOp::Left && (b_inner == 0 || n % (b_inner * b.numel()) != 0) {
+    if op != BinaryOp::Left && (b_inner == 0 || !n.is_multiple_of(b_inner * b.numel())) {
         return shape_err(
             OP,
             format!("b of {} elements with inner stride {b_inner} does not tile a of {:?}", b.numel(), a.shape()),

@@ -44,6 +44,8 @@ use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
+// One push per shader: additions from parallel branches merge line by line.
+#[allow(clippy::vec_init_then_push)]
 pub fn shaders() -> Vec<Shader> {
     let mut v = vec![];
     v.push(box_decode::SHADER);

@@ -87,7 +87,7 @@ fn launch(
     perm_off: usize,
 ) -> Result<Kernel> {
     // Rows of a multiple of 4 words at 4-word offsets move as vec4s: a quarter of the loads and stores.
-    let vec4 = entry != "invert" && c % 4 == 0 && tensors[..2].iter().all(|t| t.offset() % 4 == 0);
+    let vec4 = entry != "invert" && c.is_multiple_of(4) && tensors[..2].iter().all(|t| t.offset().is_multiple_of(4));
     let w = if vec4 { 4 } else { 1 };
     let threads = if entry == "invert" { count } else { count * c / w };
     let params = [

@@ -125,7 +125,8 @@ impl RadixSort {
         check_distinct(OP, &[("keys", keys), ("values", values)])?;
         let shaders = (&SHADER, &SHADER_PORTABLE);
         // The internal buffers start at 0: the caller's offsets decide whether vec4 views can be used.
-        let aligned = [("ALIGNED", (keys.offset() % 4 == 0 && values.offset() % 4 == 0) as u32 as f64)];
+        let aligned =
+            [("ALIGNED", (keys.offset().is_multiple_of(4) && values.offset().is_multiple_of(4)) as u32 as f64)];
         let c = &count.tensor;
         let (cap, count_off) = (self.capacity as u32, c.offset() as u32);
         let bufs = [(keys, values), (&self.alt_keys, &self.alt_vals)];

@@ -161,7 +161,7 @@ impl Passes {
 
 /// The subgroup size to build the workgroup scans on for a workgroup of `wg`, or `None` for the portable prelude.
 pub(crate) fn subgroup_variant(gpu: &Gpu, wg: u32) -> Option<u32> {
-    gpu.subgroup_size().filter(|&s| s >= 4 && wg % s == 0 && wg / s <= 64)
+    gpu.subgroup_size().filter(|&s| s >= 4 && wg.is_multiple_of(s) && wg / s <= 64)
 }
 
 /// The pipeline for `entry`, built on the subgroup prelude where the device allows it.

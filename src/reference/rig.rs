@@ -5,6 +5,8 @@ use super::Rng;
 use crate::calib::{test_time_aug, CameraCalib, Mat3, Mat4};
 
 /// The inverse of a square matrix by Gauss–Jordan elimination with partial pivoting; `None` when singular.
+// Gauss-Jordan reads clearest with row and column indices.
+#[allow(clippy::needless_range_loop)]
 pub fn invert(m: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
     let n = m.len();
     let mut a: Vec<Vec<f64>> = m

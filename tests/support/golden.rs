@@ -38,8 +38,11 @@ impl Golden {
         let body = &self.header[at..at + self.header[at..].find('}').unwrap()];
         let field = |f: &str| {
             let s = &body[body.find(&format!("\"{f}\"")).unwrap() + f.len() + 2..];
-            let s = &s[s.find(|c: char| c == '"' || c == '[').unwrap()..];
-            let end = if s.starts_with('"') { s[1..].find('"').unwrap() + 2 } else { s.find(']').unwrap() + 1 };
+            let s = &s[s.find(['"', '[']).unwrap()..];
+            let end = match s.strip_prefix('"') {
+                Some(rest) => rest.find('"').unwrap() + 2,
+                None => s.find(']').unwrap() + 1,
+            };
             s[..end].trim_matches(|c| c == '"' || c == '[' || c == ']').to_string()
         };
         let nums = |s: String| -> Vec<usize> {

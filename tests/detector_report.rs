@@ -230,7 +230,9 @@ fn dump_and_bev_picture() {
     // Against the golden file (sorted by (b, z, y, x) as the dump): coordinates and labels exactly,
     // values within the detector test's tolerance.
     let mut f = Vec::new();
-    for name in ["lidar.voxel_coords", "svdb.coords", "lidar.encoder_bev_coords", "final.labels"] {
+    let scalars = ["lidar.points_in_range", "svdb.num_added"];
+    for name in ["lidar.voxel_coords", "svdb.coords", "lidar.encoder_bev_coords", "final.labels"].iter().chain(&scalars)
+    {
         let want: Vec<f32> = case.g.i32(&format!("expected/{name}")).0.iter().map(|&v| v as f32).collect();
         assert_eq!(values(name).0, want, "{name} against the golden file");
     }

@@ -331,7 +331,8 @@ impl Detector {
     /// as `--dump` writes them: sparse tensors with their valid rows only, sorted by their `(b, z, y, x)`
     /// coordinates; `svdb.coords` (= `svdb.input_coords`: the refinement keeps the voxels); every
     /// proposal before the range filter (`head.boxes [P, 9]`, `head.scores`, `head.labels`,
-    /// `head.keep`) and the kept ones (`final.boxes/scores/labels`). Host syncs: for debugging.
+    /// `head.keep`), the kept ones (`final.boxes/scores/labels`) and the scalars
+    /// `lidar.points_in_range` and `svdb.num_added`. Host syncs: for debugging.
     pub fn host_intermediates(&self, gpu: &Gpu) -> Result<Vec<HostTensor>> {
         let mut out = Vec::new();
         let mut orders: Vec<(String, Vec<usize>)> = Vec::new();
@@ -362,6 +363,10 @@ impl Detector {
         out.push(HostTensor::f32("final.boxes", vec![k, 9], det.boxes.concat()));
         out.push(HostTensor::f32("final.scores", vec![k], det.scores.clone()));
         out.push(HostTensor::i32("final.labels", vec![k], labels(&det)));
+        // The two scalar counters the golden files carry, from the frame report.
+        let r = det.report;
+        out.push(HostTensor::i32("lidar.points_in_range", vec![], vec![r.voxels.points_in_range as i32]));
+        out.push(HostTensor::i32("svdb.num_added", vec![], vec![r.dilation.added as i32]));
         Ok(out)
     }
 

@@ -180,3 +180,63 @@ fn reruns_zero_points_and_bad_input() {
     assert!(d.intermediate(gpu, "no.such").is_err());
     assert_eq!(bits(&d.detect(gpu, &a).unwrap()), first, "frame A after the rejected frames");
 }
+
+/// `detect_frame` (raw 8-bit images warped inside the submission, the frame's own calibration) agrees
+/// bit for bit with `detect` on the golden warped images; a frame with another rig rebuilds the
+/// calibration-dependent parts (and gives other detections), the original frame rebuilds them back;
+/// a singular calibration is refused and leaves the detector as it was.
+#[test]
+fn detect_frame_matches_detect_and_follows_the_rig() {
+    // The shared golden case: the one holding the 8-bit source images (identity ego poses).
+    let Some(g) = Golden::open() else { return };
+    let gpu = gpu();
+    let mut case = setup(g, false);
+    let names = case.detector.config().camera.names.clone();
+    let frame = case.g.frame_data(&names, None);
+    let want = bits(&case.detector.detect(gpu, &case.frame()).unwrap());
+    let (want_norm, _) = case.detector.intermediate(gpu, "img.normalized").unwrap();
+    let d = &mut case.detector;
+    assert_eq!(&d.frame_rig(&frame).unwrap(), d.rig(), "the golden rig is the frame's");
+    let (det, timing) = d.detect_frame(gpu, &frame).unwrap();
+    assert_eq!(timing.rig_rebuild_ms, 0.0, "same rig: nothing rebuilt");
+    assert_eq!(bits(&det), want, "detect_frame vs detect");
+    let (norm, _) = d.intermediate(gpu, "img.normalized").unwrap();
+    assert!(norm.iter().zip(&want_norm).all(|(a, b)| a.to_bits() == b.to_bits()), "img.normalized bits");
+    eprintln!("detect_frame, same rig: {timing:?}");
+
+    // Identity poses given explicitly are the same rig (float64 products with identities are exact).
+    let (det, timing) = d.detect_frame(gpu, &case.g.frame_data(&names, Some(&case.g.ego2global()))).unwrap();
+    assert_eq!((timing.rig_rebuild_ms, bits(&det)), (0.0, want.clone()), "explicit identity poses");
+
+    // Camera 1's ego pose 0.4 m ahead and yawed 0.05 rad: another rig for the lift-splat and the head.
+    let mut poses = case.g.ego2global();
+    let (c, s) = (0.05f64.cos(), 0.05f64.sin());
+    poses[1] = [[c, -s, 0.0, 0.4], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let other = case.g.frame_data(&names, Some(&poses));
+    let (det_other, timing) = d.detect_frame(gpu, &other).unwrap();
+    assert!(timing.rig_rebuild_ms > 0.0);
+    assert_ne!(d.rig(), &d.frame_rig(&frame).unwrap());
+    eprintln!("detect_frame, new rig: {timing:?} (rig rebuild {:.1} ms)", timing.rig_rebuild_ms);
+    assert_ne!(bits(&det_other), want, "another calibration, other detections");
+    let (det, timing) = d.detect_frame(gpu, &frame).unwrap();
+    assert!(timing.rig_rebuild_ms > 0.0);
+    assert_eq!(bits(&det), want, "back to the golden rig");
+
+    // Singular intrinsics and ego poses: clear errors, nothing changed.
+    let mut bad = frame.clone();
+    bad.cameras[1].intrinsics = [[0.0; 3]; 3];
+    let e = d.detect_frame(gpu, &bad).unwrap_err().to_string();
+    assert!(e.contains(&names[1]) && e.contains("singular"), "{e}");
+    let mut bad = frame.clone();
+    bad.cameras[0].ego2global = Some([[0.0; 4], [0.0; 4], [0.0; 4], [0.0, 0.0, 0.0, 1.0]]);
+    let e = d.detect_frame(gpu, &bad).unwrap_err().to_string();
+    assert!(e.contains("ego2global") && e.contains("singular"), "{e}");
+    let mut bad = frame.clone();
+    bad.cameras.swap(0, 1);
+    let e = d.detect_frame(gpu, &bad).unwrap_err().to_string();
+    assert!(e.contains("not the config's"), "{e}");
+    let mut bad = frame.clone();
+    bad.cameras[0].image.width -= 1;
+    assert!(d.detect_frame(gpu, &bad).is_err(), "a wrong image size");
+    assert_eq!(bits(&d.detect_frame(gpu, &frame).unwrap().0), want, "after the refused frames");
+}

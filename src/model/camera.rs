@@ -28,7 +28,7 @@ const BN_EPS: f32 = 1e-5;
 
 /// The two calibrations of a rig (ARCHITECTURE.md §1): each camera with its own `sensor2ego` (the
 /// depth maps) and with `sensor2keyego` (the lift-splat).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct CameraRig {
     pub own: Vec<CameraCalib>,
     pub keyego: Vec<CameraCalib>,
@@ -145,6 +145,9 @@ pub struct CameraBranch {
     context_head: Conv2d,
     depth_logits: Tensor,
     pool: BevPool,
+    /// What [`CameraBranch::set_rig`] rebuilds the calibration-dependent parts from.
+    depth_range: [f64; 2],
+    pool_desc: BevPoolDesc,
 }
 
 impl CameraBranch {
@@ -328,7 +331,25 @@ impl CameraBranch {
             context_head,
             depth_logits: f32z(&[ncam, nd, h, w])?,
             pool,
+            depth_range: [cam.depth_bins[0], cam.depth_bins[1]],
+            pool_desc: desc,
         })
+    }
+
+    /// Replaces the calibration: the depth-map projections and the lift-splat's intervals (a host-side
+    /// frustum sort, the expensive part) are rebuilt for `rig`; weights and tensors stay. On error the
+    /// branch keeps its previous rig. The kernels from [`CameraBranch::kernels`] must be prepared anew.
+    pub fn set_rig(&mut self, gpu: &Gpu, rig: &CameraRig) -> Result<()> {
+        if rig.own.len() != self.ncam || rig.keyego.len() != self.ncam {
+            return shape_err(OP, format!("a rig of {} cameras for a branch of {}", rig.own.len(), self.ncam));
+        }
+        let depth_map = DepthMap::new(&rig.own, self.pool_desc.input_hw, self.depth_range)?;
+        let pool = BevPool::new(gpu, &rig.keyego, &self.pool_desc)?;
+        if pool.out_shape()[..] != self.bev.shape()[..] {
+            return shape_err(OP, format!("the new lift-splat gives {:?}", pool.out_shape()));
+        }
+        (self.depth_map, self.pool) = (depth_map, pool);
+        Ok(())
     }
 
     pub fn cameras(&self) -> usize {

@@ -8,8 +8,17 @@
 //! submission and reads back only the detections (one download). Every data-dependent size (points,
 //! voxels, encoder sites, dilated voxels, kept boxes) stays on the GPU as a device count: there is no
 //! other host sync in a frame.
+//!
+//! [`Detector::detect_frame`] takes a [`FrameData`] as read from disk: the raw 8-bit images are
+//! uploaded packed and warped on the GPU (`ops::image_warp`, the first kernel of the same single
+//! submission), and the frame's calibration is used: when it differs from the prepared rig the
+//! calibration-dependent parts are rebuilt first ([`Detector::set_rig`]).
 
-use crate::error::{shape_err, Result};
+use std::time::Instant;
+
+use crate::calib::{test_time_aug, CameraCalib, Mat4};
+use crate::error::{shape_err, Error, Result};
+use crate::frame::{FrameData, RgbImage};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
 use crate::model::camera::{CameraBranch, CameraKernels, CameraRig};
 use crate::model::config::Config;
@@ -19,6 +28,7 @@ use crate::model::sbdb::{Sbdb, SbdbCascadeRun};
 use crate::model::sparse_encoder::SparseEncoder;
 use crate::model::svdb::{Svdb, SvdbRun};
 use crate::ops::box_decode::{Detections, ROW};
+use crate::ops::image_warp::{affine_from_aug, ImageWarp};
 use crate::ops::voxelize::{VoxelStats, Voxelize, VoxelizeDesc};
 use crate::ops::{Count, Passes};
 
@@ -40,9 +50,23 @@ struct Named {
     count: Option<Tensor>,
 }
 
+/// Where the host time of one [`Detector::detect_frame`] went (milliseconds).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameTiming {
+    /// Rebuilding the calibration-dependent parts for a new rig; 0 when the rig was unchanged.
+    pub rig_rebuild_ms: f64,
+    /// Checking the frame and writing points and packed images into the input buffers.
+    pub upload_ms: f64,
+    /// The one submission (warp and whole graph) and the detections readback, waited for.
+    pub gpu_ms: f64,
+}
+
 /// The prepared detector for one config, weights and camera rig.
 pub struct Detector {
     cfg: Config,
+    rig: CameraRig,
+    warp: ImageWarp,
+    warp_kernel: Kernel,
     max_points: usize,
     points: Tensor,
     point_count: Tensor,
@@ -55,9 +79,9 @@ pub struct Detector {
     svdb_run: SvdbRun,
     _sbdb: Sbdb,
     sbdb_run: SbdbCascadeRun,
-    _head: Head,
+    sbdb_out: Tensor,
+    head: Head,
     head_run: HeadRun,
-    named: Vec<Named>,
 }
 
 impl Detector {
@@ -97,6 +121,39 @@ impl Detector {
         let head = Head::load(gpu, weights, &cfg)?;
         let head_run = head.kernels(gpu, &sbdb_out, &camera.bev, &camera.fpn, &rig.keyego)?;
 
+        let cam = &cfg.camera;
+        let (post_rot, post_tran) = test_time_aug(cam.src_size_hw, cam.input_size_hw, cam.resize_test);
+        let affine = affine_from_aug(&post_rot, &post_tran)?;
+        let warp = ImageWarp::new(gpu, rig.own.len(), cam.src_size_hw, cam.input_size_hw, &affine)?;
+        let warp_kernel = warp.kernel(gpu, &camera.images)?;
+        Ok(Detector {
+            cfg,
+            rig,
+            warp,
+            warp_kernel,
+            max_points,
+            points,
+            point_count,
+            camera,
+            camera_run,
+            voxelize,
+            voxelize_run,
+            encoder,
+            _svdb: svdb,
+            svdb_run,
+            _sbdb: sbdb,
+            sbdb_run,
+            sbdb_out,
+            head,
+            head_run,
+        })
+    }
+
+    /// The named intermediates (ARCHITECTURE.md §7) of the current kernels.
+    fn named(&self) -> Vec<Named> {
+        let (camera, svdb_run, sbdb_run, head_run) = (&self.camera, &self.svdb_run, &self.sbdb_run, &self.head_run);
+        let (voxelize, encoder, sbdb_out) = (&self.voxelize, &self.encoder, &self.sbdb_out);
+        let voxel_count = voxelize.count();
         let mut named = Vec::new();
         let mut dense =
             |name: &str, t: &Tensor| named.push(Named { name: name.to_string(), tensor: t.clone(), count: None });
@@ -113,7 +170,7 @@ impl Detector {
         for (i, t) in sbdb_run.layer_outs.iter().enumerate() {
             dense(&format!("sbdb.layer{i}.out"), t);
         }
-        dense("sbdb.out", &sbdb_out);
+        dense("sbdb.out", sbdb_out);
         dense("head.shared_feat", &head_run.shared_feat);
         dense("head.dense_fuse_feat", &head_run.dense_fuse_feat);
         dense("head.dense_heatmap", &head_run.dense_heatmap);
@@ -140,24 +197,7 @@ impl Detector {
         ] {
             sparse(&format!("svdb.{name}"), t, &n);
         }
-        Ok(Detector {
-            cfg,
-            max_points,
-            points,
-            point_count,
-            camera,
-            camera_run,
-            voxelize,
-            voxelize_run,
-            encoder,
-            _svdb: svdb,
-            svdb_run,
-            _sbdb: sbdb,
-            sbdb_run,
-            _head: head,
-            head_run,
-            named,
-        })
+        named
     }
 
     pub fn config(&self) -> &Config {
@@ -166,12 +206,73 @@ impl Detector {
     pub fn max_points(&self) -> usize {
         self.max_points
     }
+    /// The calibration the kernels are prepared for.
+    pub fn rig(&self) -> &CameraRig {
+        &self.rig
+    }
+
+    /// The rig of `frame`: its cameras (in config order, as [`FrameData::read`] returns them) with the
+    /// config's test-time augmentation, `sensor2keyego` through the per-camera `ego2global` (identity
+    /// where a camera has none; no pose at all means identity poses). Singular or non-finite
+    /// calibrations are an error naming the camera.
+    pub fn frame_rig(&self, frame: &FrameData) -> Result<CameraRig> {
+        Detector::rig_for(&self.cfg, frame)
+    }
+
+    /// [`Detector::frame_rig`] for `cfg` before a detector exists (to build one for a first frame).
+    pub fn rig_for(cfg: &Config, frame: &FrameData) -> Result<CameraRig> {
+        let names = &cfg.camera.names;
+        if frame.cameras.len() != names.len() || frame.cameras.iter().zip(names).any(|(c, n)| &c.name != n) {
+            let got: Vec<&str> = frame.cameras.iter().map(|c| c.name.as_str()).collect();
+            return Err(Error::Invalid(format!("the frame's cameras {got:?} are not the config's {names:?}")));
+        }
+        let c = &cfg.camera;
+        let (post_rot, post_tran) = test_time_aug(c.src_size_hw, c.input_size_hw, c.resize_test);
+        let mut cams = Vec::with_capacity(frame.cameras.len());
+        for c in &frame.cameras {
+            let cam = CameraCalib { intrinsics: c.intrinsics, sensor2ego: c.sensor2ego, post_rot, post_tran };
+            cam.validate(&format!("camera {}", c.name))?;
+            cams.push(cam);
+        }
+        let poses: Option<Vec<Mat4>> = frame.cameras.iter().any(|c| c.ego2global.is_some()).then(|| {
+            let identity = std::array::from_fn(|r| std::array::from_fn(|c| if r == c { 1.0 } else { 0.0 }));
+            frame.cameras.iter().map(|c| c.ego2global.unwrap_or(identity)).collect()
+        });
+        CameraRig::new(&cams, poses.as_deref()).map_err(|e| match e {
+            Error::Invalid(m) => Error::Invalid(format!("the frame's ego2global poses: {m}")),
+            other => other,
+        })
+    }
+
+    /// Prepares the kernels for another calibration: the depth-map projections, the lift-splat's
+    /// intervals (a host-side sort of every frustum point: the bulk of the cost) and the head's
+    /// image-sampling matrices are rebuilt, and the camera branch's and head's kernels prepared anew
+    /// (bind groups; pipelines are cached). Weights, buffers and every other block stay. On error the
+    /// detector keeps its previous rig.
+    pub fn set_rig(&mut self, gpu: &Gpu, rig: CameraRig) -> Result<()> {
+        if rig.own.len() != self.rig.own.len() {
+            return shape_err(OP, format!("a rig of {} cameras for {}", rig.own.len(), self.rig.own.len()));
+        }
+        let head_run = self.head.kernels(gpu, &self.sbdb_out, &self.camera.bev, &self.camera.fpn, &rig.keyego)?;
+        let old = self.rig.clone();
+        self.camera.set_rig(gpu, &rig)?;
+        match self.camera.kernels(gpu, &self.points, Some(&self.point_count)) {
+            Ok(run) => self.camera_run = run,
+            Err(e) => {
+                self.camera.set_rig(gpu, &old)?;
+                return Err(e);
+            }
+        }
+        self.head_run = head_run;
+        self.rig = rig;
+        Ok(())
+    }
     /// The `[Ncam, 3, H_in, W_in]` shape [`Frame::images`] must have.
     pub fn image_shape(&self) -> &[usize] {
         self.camera.images.shape()
     }
 
-    /// Every kernel of a frame in execution order (one submission): camera branch, voxelization,
+    /// Every kernel of a prepared-image frame in execution order (one submission): camera branch, voxelization,
     /// sparse encoder, SVDB, SBDB, head.
     pub fn kernels(&self) -> Vec<&Kernel> {
         let mut ks = self.camera_run.all();
@@ -183,16 +284,31 @@ impl Detector {
         ks
     }
 
-    /// Checks `frame` and writes it into the input buffers.
-    fn upload(&self, gpu: &Gpu, frame: &Frame) -> Result<()> {
+    /// Checks `points [N, F]` (values) and the capacity.
+    fn check_points(&self, points: &[f32]) -> Result<usize> {
         let f = self.cfg.lidar.point_features;
-        if !frame.points.len().is_multiple_of(f) {
-            return shape_err(OP, format!("{} point values are not rows of {f} features", frame.points.len()));
+        if !points.len().is_multiple_of(f) {
+            return shape_err(OP, format!("{} point values are not rows of {f} features", points.len()));
         }
-        let n = frame.points.len() / f;
+        let n = points.len() / f;
         if n > self.max_points {
             return shape_err(OP, format!("{n} points exceed the prepared max_points {}", self.max_points));
         }
+        Ok(n)
+    }
+
+    /// Writes checked points and their count into the input buffers.
+    fn upload_points(&self, gpu: &Gpu, points: &[f32]) -> Result<()> {
+        let n = self.check_points(points)?;
+        if n > 0 {
+            gpu.write(&self.points.view(0, &[n, self.cfg.lidar.point_features])?, points)?;
+        }
+        gpu.write(&self.point_count, &[n as u32])
+    }
+
+    /// Checks `frame` and writes it into the input buffers.
+    fn upload(&self, gpu: &Gpu, frame: &Frame) -> Result<()> {
+        self.check_points(frame.points)?;
         let want = self.image_shape();
         if frame.image_shape[..] != want[..] || frame.images.len() != self.camera.images.numel() {
             return shape_err(
@@ -204,10 +320,7 @@ impl Detector {
                 ),
             );
         }
-        if n > 0 {
-            gpu.write(&self.points.view(0, &[n, f])?, frame.points)?;
-        }
-        gpu.write(&self.point_count, &[n as u32])?;
+        self.upload_points(gpu, frame.points)?;
         gpu.write(&self.camera.images, frame.images)
     }
 
@@ -218,6 +331,44 @@ impl Detector {
         self.upload(gpu, frame)?;
         gpu.run(&self.kernels())?;
         self.head_run.read_detections(gpu)
+    }
+
+    /// Runs a frame as read from disk: the frame's rig (see [`Detector::frame_rig`]) replaces the
+    /// prepared one when it differs ([`Detector::set_rig`]); points and the packed 8-bit images are
+    /// uploaded; the image warp and every kernel of [`Detector::kernels`] run in one submission; one
+    /// readback of the detections. Agrees bit for bit with [`Detector::detect`] on the same images
+    /// warped by `reference::image_warp`.
+    pub fn detect_frame(&mut self, gpu: &Gpu, frame: &FrameData) -> Result<(Detections, FrameTiming)> {
+        let mut timing = FrameTiming::default();
+        let t = Instant::now();
+        let rig = self.frame_rig(frame)?;
+        if frame.point_features != self.cfg.lidar.point_features {
+            return shape_err(
+                OP,
+                format!(
+                    "points of {} features, the config has {}",
+                    frame.point_features, self.cfg.lidar.point_features
+                ),
+            );
+        }
+        self.check_points(&frame.points)?;
+        let images: Vec<&RgbImage> = frame.cameras.iter().map(|c| &c.image).collect();
+        self.warp.check(&images)?;
+        if rig != self.rig {
+            self.set_rig(gpu, rig)?;
+            timing.rig_rebuild_ms = t.elapsed().as_secs_f64() * 1e3;
+        }
+        let t = Instant::now();
+        self.upload_points(gpu, &frame.points)?;
+        self.warp.upload(gpu, &images)?;
+        timing.upload_ms = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        let mut ks = vec![&self.warp_kernel];
+        ks.extend(self.kernels());
+        gpu.run(&ks)?;
+        let det = self.head_run.read_detections(gpu)?;
+        timing.gpu_ms = t.elapsed().as_secs_f64() * 1e3;
+        Ok((det, timing))
     }
 
     /// The last frame's voxelization counters (points outside the range, non-finite, voxels over
@@ -243,15 +394,16 @@ impl Detector {
     }
 
     /// The names [`Detector::intermediate`] reads (ARCHITECTURE.md §7).
-    pub fn intermediate_names(&self) -> Vec<&str> {
-        self.named.iter().map(|n| n.name.as_str()).collect()
+    pub fn intermediate_names(&self) -> Vec<String> {
+        self.named().into_iter().map(|n| n.name).collect()
     }
 
     /// The named intermediate of the last [`Detector::detect`] as f32 values and its shape (integer
     /// tensors converted: coordinates, masks and keys below 2^24 are exact). Sparse tensors hold their
     /// valid rows only (reading the device count is a host sync: for tests and debugging).
     pub fn intermediate(&self, gpu: &Gpu, name: &str) -> Result<(Vec<f32>, Vec<usize>)> {
-        let Some(n) = self.named.iter().find(|n| n.name == name) else {
+        let named = self.named();
+        let Some(n) = named.iter().find(|n| n.name == name) else {
             return shape_err(OP, format!("no intermediate `{name}`; known: {}", self.intermediate_names().join(", ")));
         };
         let mut t = n.tensor.clone();

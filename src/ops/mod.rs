@@ -16,6 +16,7 @@ pub mod elementwise;
 pub mod gemm;
 pub mod hash_table;
 pub mod hilbert;
+pub mod image_warp;
 pub mod layer_norm;
 pub mod local_max;
 pub mod matmul;
@@ -81,6 +82,7 @@ pub fn shaders() -> Vec<Shader> {
     v.push(bev_pool::SHADER);
     v.push(bev_pool::CONTEXT_SHADER);
     v.push(depth_map::SHADER);
+    v.push(image_warp::SHADER);
     v.push(local_max::SHADER);
     v.push(point_sample::SHADER);
     v.push(sparse_conv::MAP_SHADER);
@@ -126,6 +128,7 @@ pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
         hilbert::self_check,
         svdb_seq::self_check,
         permute::self_check,
+        image_warp::self_check,
         depth_map::self_check,
         bev_pool::self_check,
         point_sample::self_check,

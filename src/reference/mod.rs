@@ -19,6 +19,7 @@ pub mod elementwise;
 pub mod gemm;
 pub mod hash_table;
 pub mod hilbert;
+pub mod image_warp;
 pub mod layer_norm;
 pub mod local_max;
 pub mod mamba;

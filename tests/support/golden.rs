@@ -101,4 +101,38 @@ impl Golden {
     pub fn cameras_keyego(&self) -> Vec<bevdilation::calib::CameraCalib> {
         bevdilation::model::camera::CameraRig::new(&self.cameras(), Some(&self.ego2global())).unwrap().keyego
     }
+
+    /// The case as a frame read from disk would be: `inputs/points`, the 8-bit source images
+    /// (`inputs/src_images`), cameras named `names` (the config's order) with the per-camera ego poses
+    /// `poses` (none: the frame carries no ego2global).
+    pub fn frame_data(
+        &self,
+        names: &[String],
+        poses: Option<&[bevdilation::calib::Mat4]>,
+    ) -> bevdilation::frame::FrameData {
+        use bevdilation::frame::{CameraView, FrameData, RgbImage};
+        let (points, ps) = self.f32("inputs/points");
+        let (src, ss) = self.f32("inputs/src_images");
+        let (ncam, h, w) = (ss[0], ss[2], ss[3]);
+        assert_eq!(ncam, names.len());
+        let cameras = self
+            .cameras()
+            .into_iter()
+            .enumerate()
+            .map(|(c, cam)| {
+                let data = (0..h * w)
+                    .flat_map(|i| (0..3).map(move |k| (c, k, i)))
+                    .map(|(c, k, i)| src[(c * 3 + k) * h * w + i] as u8)
+                    .collect();
+                CameraView {
+                    name: names[c].clone(),
+                    intrinsics: cam.intrinsics,
+                    sensor2ego: cam.sensor2ego,
+                    ego2global: poses.map(|p| p[c]),
+                    image: RgbImage { width: w, height: h, data },
+                }
+            })
+            .collect();
+        FrameData { points, point_features: ps[1], cameras, ego2global: None, sample_token: None }
+    }
 }

@@ -239,6 +239,22 @@ impl FrameData {
     pub fn num_points(&self) -> usize {
         self.points.len() / self.point_features.max(1)
     }
+
+    /// The number of points of the frame in `dir` from `frame.json` and the points file's size alone
+    /// (to size a detector before reading many frames); the same errors as [`FrameData::read`] for a
+    /// missing or malformed `frame.json` or a points file of partial rows.
+    pub fn count_points(dir: &Path, point_features: usize) -> Result<usize> {
+        let json_path = dir.join("frame.json");
+        let text = fs::read_to_string(&json_path).map_err(|e| file_err(&json_path, e))?;
+        let json: FrameJson = serde_json::from_str(&text).map_err(|e| file_err(&json_path, e))?;
+        let points_path = dir.join(&json.points);
+        let bytes = fs::metadata(&points_path).map_err(|e| file_err(&points_path, e))?.len() as usize;
+        let row = 4 * point_features;
+        if row == 0 || bytes % row != 0 {
+            return Err(file_err(&points_path, format!("has {bytes} bytes, not whole rows of {row} bytes")));
+        }
+        Ok(bytes / row)
+    }
 }
 
 /// Reads float32 little-endian rows of `features` values.

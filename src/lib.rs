@@ -4,6 +4,7 @@
 //! launcher per WGSL shader), [`reference`] (the plain-Rust CPU oracle every shader is tested against).
 
 pub mod calib;
+pub mod detections;
 pub mod error;
 pub mod frame;
 pub mod gpu;

@@ -3,7 +3,11 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Instant;
 
+use bevdilation::detections::DetectionsFile;
+use bevdilation::frame::FrameData;
+use bevdilation::model::detector::Detector;
 use bevdilation::model::weights::{format_table, table};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::matmul::MatmulCore;
@@ -38,6 +42,234 @@ enum Command {
         #[arg(long, default_value = "")]
         prefix: String,
     },
+    /// Run the detector on one frame directory (--frame) or on every frame directory under a folder
+    /// (--frames) and write the detections as JSON: `{"boxes": [{"label", "label_id", "score",
+    /// "center": [x, y, z_bottom], "size": [dx, dy, dz], "yaw", "velocity": [vx, vy]}, ...],
+    /// "timing_ms": {...}}`, ego frame, scores descending (README.md, "The detect command"; the frame
+    /// format is README.md's "Frame format").
+    Detect {
+        /// The model configuration (configs/*.json); the frames' cameras must be its `camera.names`.
+        #[arg(long)]
+        config: PathBuf,
+        /// The weights: a safetensors file with the official key names for this config.
+        #[arg(long)]
+        weights: PathBuf,
+        /// Only entries whose key starts with this prefix are weights (stripped before matching),
+        /// e.g. `weights/` for the golden files.
+        #[arg(long, default_value = "")]
+        prefix: String,
+        /// One frame directory (frame.json, the points file and one image per camera).
+        #[arg(long, value_name = "DIR", required_unless_present = "frames", conflicts_with = "frames")]
+        frame: Option<PathBuf>,
+        /// A folder of frames: every subdirectory holding a frame.json, processed in sorted order with a
+        /// progress bar; needs --out-dir.
+        #[arg(long, value_name = "DIR_OF_FRAMES", requires = "out_dir")]
+        frames: Option<PathBuf>,
+        /// With --frame: the detections file to write (default: print the JSON to stdout).
+        #[arg(long, value_name = "FILE", conflicts_with = "frames")]
+        out: Option<PathBuf>,
+        /// With --frames: the folder (created if needed) receiving one `<frame directory name>.json` per frame.
+        #[arg(long, value_name = "DIR", conflicts_with = "frame")]
+        out_dir: Option<PathBuf>,
+        /// Room for this many points per frame (default: the largest frame's point count).
+        #[arg(long)]
+        max_points: Option<usize>,
+    },
+}
+
+/// What `detect` was asked to do.
+struct DetectArgs {
+    config: PathBuf,
+    weights: PathBuf,
+    prefix: String,
+    max_points: Option<usize>,
+}
+
+/// The loaded model, the detector built for the first frame's rig (later frames with other
+/// calibrations rebuild the calibration-dependent parts, see `Detector::set_rig`).
+struct Session {
+    gpu: Gpu,
+    detector: Detector,
+    setup_ms: f64,
+}
+
+impl Session {
+    fn new(args: &DetectArgs, first: &FrameData, max_points: usize) -> Result<Session> {
+        let t = Instant::now();
+        let cfg = Config::load(&args.config)?;
+        let weights = match Weights::inspect(&args.weights, &cfg, &args.prefix) {
+            (Some(w), _) => w,
+            (None, report) => {
+                let why = match (&report.fatal, &report.prefix_hint) {
+                    (Some(fatal), _) => fatal.clone(),
+                    (None, Some(p)) => format!("the keys sit under `{p}`: pass --prefix {p}"),
+                    (None, None) => format!(
+                        "{} problems ({} missing, {} misshaped); `bevdilation weights --config {} --check {}` lists them",
+                        report.problems(),
+                        report.missing.len(),
+                        report.misshaped.len(),
+                        args.config.display(),
+                        args.weights.display()
+                    ),
+                };
+                return Err(Error::Invalid(format!(
+                    "{}: not weights for config `{}`: {why}",
+                    args.weights.display(),
+                    cfg.name
+                )));
+            }
+        };
+        let gpu = Gpu::new()?;
+        // A placeholder rig (the first frame's cameras); detect_frame compares and keeps it.
+        let placeholder = Detector::rig_for(&cfg, first)?;
+        let detector = Detector::new(&gpu, cfg, &weights, placeholder, max_points.max(1))?;
+        Ok(Session { gpu, detector, setup_ms: t.elapsed().as_secs_f64() * 1e3 })
+    }
+
+    /// Runs one frame; `read_ms` is the time its files took to read and decode.
+    fn detect(&mut self, frame: &FrameData, read_ms: f64) -> Result<DetectionsFile> {
+        let t = Instant::now();
+        let (det, timing) = self.detector.detect_frame(&self.gpu, frame)?;
+        let mut file = DetectionsFile::from_detections(&det, &self.detector.config().classes)?;
+        let total = t.elapsed().as_secs_f64() * 1e3;
+        for (k, v) in [
+            ("read_frame", read_ms),
+            ("rig_rebuild", timing.rig_rebuild_ms),
+            ("upload", timing.upload_ms),
+            ("gpu_and_readback", timing.gpu_ms),
+            ("detect_total", total),
+        ] {
+            file.timing_ms.insert(k.to_string(), v);
+        }
+        // Further per-frame outputs (--dump of the named intermediates, --bev-png) belong here: the
+        // detector still holds this frame's intermediates (`Detector::intermediate`).
+        Ok(file)
+    }
+}
+
+/// Reads the frame in `dir`, timing it.
+fn read_frame(dir: &Path, cfg: &Config) -> Result<(FrameData, f64)> {
+    let t = Instant::now();
+    let frame = FrameData::read(dir, cfg)?;
+    Ok((frame, t.elapsed().as_secs_f64() * 1e3))
+}
+
+fn detect_one(args: &DetectArgs, dir: &Path, out: Option<&Path>) -> Result<bool> {
+    let cfg = Config::load(&args.config)?;
+    if !dir.is_dir() {
+        return Err(Error::Invalid(format!("{}: no such frame directory", dir.display())));
+    }
+    let (frame, read_ms) = read_frame(dir, &cfg)?;
+    let mut session = Session::new(args, &frame, args.max_points.unwrap_or(frame.num_points()))?;
+    let mut file = session.detect(&frame, read_ms)?;
+    file.timing_ms.insert("setup".to_string(), session.setup_ms);
+    match out {
+        Some(path) => {
+            file.write(path)?;
+            eprintln!("{}: {} boxes -> {}", dir.display(), file.boxes.len(), path.display());
+        }
+        None => print_stdout(&file.to_json())?,
+    }
+    Ok(true)
+}
+
+/// Every subdirectory of `root` holding a frame.json, sorted by name.
+fn frame_dirs(root: &Path) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(root).map_err(|e| Error::Invalid(format!("{}: {e}", root.display())))?;
+    let mut dirs = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(|e| Error::Invalid(format!("{}: {e}", root.display())))?.path();
+        if path.join("frame.json").is_file() {
+            dirs.push(path);
+        }
+    }
+    dirs.sort();
+    if dirs.is_empty() {
+        return Err(Error::Invalid(format!("{}: no subdirectory holds a frame.json", root.display())));
+    }
+    Ok(dirs)
+}
+
+fn detect_many(args: &DetectArgs, root: &Path, out_dir: &Path) -> Result<bool> {
+    let cfg = Config::load(&args.config)?;
+    let dirs = frame_dirs(root)?;
+    let max_points = match args.max_points {
+        Some(n) => n,
+        None => {
+            let mut n = 0;
+            for d in &dirs {
+                n = n.max(FrameData::count_points(d, cfg.lidar.point_features)?);
+            }
+            n
+        }
+    };
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::Invalid(format!("{}: {e}", out_dir.display())))?;
+    let bar = indicatif::ProgressBar::new(dirs.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta} {msg}")
+            .expect("a valid template"),
+    );
+    let mut session: Option<Session> = None;
+    let mut failed = Vec::new();
+    for dir in &dirs {
+        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        bar.set_message(name.clone());
+        // A bad frame (files, calibration) fails alone; the weights or the GPU failing stops the run.
+        let read = read_frame(dir, &cfg).and_then(|(frame, ms)| Detector::rig_for(&cfg, &frame).map(|_| (frame, ms)));
+        let done = (|| -> std::result::Result<(), FrameError> {
+            let (frame, read_ms) = read?;
+            if session.is_none() {
+                session = Some(Session::new(args, &frame, max_points).map_err(Fatal)?);
+            }
+            let s = session.as_mut().expect("set above");
+            s.detect(&frame, read_ms)?.write(&out_dir.join(format!("{name}.json")))?;
+            Ok(())
+        })();
+        match done {
+            Ok(()) => {}
+            Err(FrameError::Fatal(e)) => {
+                bar.finish_and_clear();
+                return Err(e);
+            }
+            Err(FrameError::Frame(e)) => {
+                bar.suspend(|| eprintln!("error: {e}"));
+                failed.push(name);
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    // A nuScenes submission file (for frames carrying sample tokens) would be assembled here from the
+    // per-frame files just written.
+    eprintln!(
+        "{} of {} frames -> {}{}",
+        dirs.len() - failed.len(),
+        dirs.len(),
+        out_dir.display(),
+        if failed.is_empty() { String::new() } else { format!("; failed: {}", failed.join(", ")) }
+    );
+    Ok(failed.is_empty())
+}
+
+/// Why a frame of `--frames` failed: alone, or for every frame.
+enum FrameError {
+    Frame(Error),
+    Fatal(Error),
+}
+use FrameError::Fatal;
+
+impl From<Error> for FrameError {
+    fn from(e: Error) -> FrameError {
+        FrameError::Frame(e)
+    }
+}
+
+/// Writes to stdout; a closed pipe (`| head`) is not an error.
+fn print_stdout(text: &str) -> Result<()> {
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Error::Invalid(format!("writing stdout: {e}"))),
+        _ => Ok(()),
+    }
 }
 
 fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
@@ -55,11 +287,8 @@ fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
             (None, report) => (format!("{report}\n"), false),
         },
     };
-    // A closed pipe (`| head`) is not an error.
-    match std::io::stdout().lock().write_all(text.as_bytes()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Error::Invalid(format!("writing stdout: {e}"))),
-        _ => Ok(ok),
-    }
+    print_stdout(&text)?;
+    Ok(ok)
 }
 
 fn devices() -> Result<bool> {
@@ -115,6 +344,14 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Devices => devices(),
         Command::Weights { config, check, prefix } => weights(&config, check.as_deref(), &prefix),
+        Command::Detect { config, weights, prefix, frame, frames, out, out_dir, max_points } => {
+            let args = DetectArgs { config, weights, prefix, max_points };
+            match (frame, frames, out_dir) {
+                (Some(dir), _, _) => detect_one(&args, &dir, out.as_deref()),
+                (None, Some(root), Some(out_dir)) => detect_many(&args, &root, &out_dir),
+                _ => Err(Error::Invalid("give --frame DIR, or --frames DIR with --out-dir".into())),
+            }
+        }
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -1,0 +1,151 @@
+//! `bevdilation detect` end to end: the built binary on the golden tiny frame written to a temporary
+//! frame directory, with the golden weights file (`--prefix weights/`): the detections JSON against the
+//! golden `final.*`, `--frames` over a folder of frames, and bad input (a missing frame directory, a
+//! wrong camera set, weights of the wrong layout) giving a non-zero exit and a one-line message, no
+//! panic. Skips without the golden file.
+#[path = "support/golden.rs"]
+mod golden;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use bevdilation::detections::DetectionsFile;
+use bevdilation::model::Config;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn detect(args: &[&str]) -> Output {
+    let config = root().join("configs/bevdilation-tiny.json");
+    Command::new(env!("CARGO_BIN_EXE_bevdilation"))
+        .arg("detect")
+        .arg("--config")
+        .arg(&config)
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A fresh temporary directory for this test.
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("bevdilation-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn assert_fails(o: &Output, needle: &str, what: &str) {
+    let e = stderr(o);
+    assert!(!o.status.success(), "{what}: exit 0; stderr {e}");
+    assert!(!e.contains("panicked"), "{what}: a panic: {e}");
+    assert!(e.contains(needle), "{what}: `{needle}` not in: {e}");
+    assert_eq!(e.trim().lines().count(), 1, "{what}: one line: {e}");
+}
+
+#[test]
+fn detect_command() {
+    let Some(g) = golden::Golden::open() else { return };
+    let cfg = Config::load(root().join("configs/bevdilation-tiny.json")).unwrap();
+    let tmp = temp_dir("detect");
+    let frame_dir = tmp.join("frames/000-first");
+    g.frame_data(&cfg.camera.names, None).write(&frame_dir).unwrap();
+    let weights = g.path.to_str().unwrap();
+    let frame = frame_dir.to_str().unwrap();
+
+    // Without --out the JSON goes to stdout (the progress lines to stderr).
+    let o = detect(&["--weights", weights, "--prefix", "weights/", "--frame", frame]);
+    assert!(o.status.success(), "detect failed: {}", stderr(&o));
+    let file: DetectionsFile = serde_json::from_slice(&o.stdout).unwrap();
+    // The golden final.* are in the detector's order; the file is sorted by score: match by sorting.
+    let (boxes, _) = g.f32("expected/final.boxes");
+    let (scores, _) = g.f32("expected/final.scores");
+    let (labels, _) = g.i32("expected/final.labels");
+    assert_eq!(file.boxes.len(), scores.len());
+    assert!(!file.boxes.is_empty(), "the case keeps boxes");
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
+    let close = |a: f32, b: f32| (a - b).abs() <= 1e-4 + 1e-4 * b.abs();
+    for (b, &i) in file.boxes.iter().zip(&order) {
+        assert_eq!(b.label_id as i32, labels[i]);
+        assert_eq!(b.label, cfg.classes[labels[i] as usize]);
+        assert!(close(b.score, scores[i]), "score {} vs {}", b.score, scores[i]);
+        let got = [b.center.as_slice(), &b.size, &[b.yaw], &b.velocity].concat();
+        for (k, (&x, &y)) in got.iter().zip(&boxes[9 * i..9 * i + 9]).enumerate() {
+            assert!(close(x, y), "box {i} value {k}: {x} vs {y}");
+        }
+    }
+    assert!(file.boxes.windows(2).all(|w| w[0].score >= w[1].score), "scores descending");
+    for k in ["read_frame", "setup", "upload", "gpu_and_readback", "detect_total"] {
+        assert!(file.timing_ms.contains_key(k), "timing_ms.{k}");
+    }
+
+    // --frames: two frames (a copy under another name), a frame naming a camera the config lacks
+    // (reported, skipped, exit status 1) and a folder without frame.json (ignored).
+    g.frame_data(&cfg.camera.names, None).write(&tmp.join("frames/001-second")).unwrap();
+    std::fs::create_dir_all(tmp.join("frames/not-a-frame")).unwrap();
+    let wrong = tmp.join("frames/002-wrong-cameras");
+    copy_dir(&frame_dir, &wrong);
+    let json = std::fs::read_to_string(wrong.join("frame.json")).unwrap();
+    std::fs::write(wrong.join("frame.json"), json.replace("\"CAM_BACK\"", "\"CAM_BACK_LEFT\"")).unwrap();
+    let out_dir = tmp.join("out");
+    let frames = tmp.join("frames");
+    let o = detect(&[
+        "--weights",
+        weights,
+        "--prefix",
+        "weights/",
+        "--frames",
+        frames.to_str().unwrap(),
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "one frame failed: {}", stderr(&o));
+    assert!(stderr(&o).contains("CAM_BACK_LEFT") && stderr(&o).contains("failed: 002-wrong-cameras"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("panicked"));
+    let mut written: Vec<String> =
+        std::fs::read_dir(&out_dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    written.sort();
+    assert_eq!(written, ["000-first.json", "001-second.json"]);
+    for name in &written {
+        assert_eq!(DetectionsFile::read(&out_dir.join(name)).unwrap().boxes, file.boxes, "{name}");
+    }
+
+    // Bad input.
+    let missing = tmp.join("no-such-frame");
+    let o = detect(&["--weights", weights, "--prefix", "weights/", "--frame", missing.to_str().unwrap()]);
+    assert_fails(&o, "no such frame directory", "missing frame dir");
+
+    let wrong_out = tmp.join("wrong.json");
+    let o = detect(&[
+        "--weights",
+        weights,
+        "--prefix",
+        "weights/",
+        "--frame",
+        wrong.to_str().unwrap(),
+        "--out",
+        wrong_out.to_str().unwrap(),
+    ]);
+    assert_fails(&o, "CAM_BACK_LEFT", "wrong camera set");
+    assert!(!wrong_out.exists(), "nothing written for a refused frame");
+
+    let o = detect(&["--weights", weights, "--frame", frame]);
+    assert_fails(&o, "not weights for config", "weights without their prefix");
+
+    let o = detect(&["--weights", weights, "--prefix", "weights/"]);
+    assert!(!o.status.success() && stderr(&o).contains("--frame"), "no frame given: {}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}

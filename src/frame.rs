@@ -250,7 +250,7 @@ impl FrameData {
         let points_path = dir.join(&json.points);
         let bytes = fs::metadata(&points_path).map_err(|e| file_err(&points_path, e))?.len() as usize;
         let row = 4 * point_features;
-        if row == 0 || bytes % row != 0 {
+        if row == 0 || !bytes.is_multiple_of(row) {
             return Err(file_err(&points_path, format!("has {bytes} bytes, not whole rows of {row} bytes")));
         }
         Ok(bytes / row)

@@ -5,6 +5,7 @@
 
 pub mod bev_png;
 pub mod calib;
+pub mod detections;
 pub mod error;
 pub mod eval;
 pub mod frame;

@@ -213,8 +213,8 @@ fn dump_and_bev_picture() {
     // Every intermediate: dense ones bit for bit; sparse ones as the same multiset of rows (the file
     // is sorted by coordinates, the detector's order is its own).
     for name in d.intermediate_names() {
-        let (got, gs) = values(name);
-        let (want, ws) = d.intermediate(gpu, name).unwrap();
+        let (got, gs) = values(&name);
+        let (want, ws) = d.intermediate(gpu, &name).unwrap();
         assert_eq!(gs, ws, "{name} shape");
         let width = if ws.is_empty() || ws[0] == 0 { 1 } else { want.len() / ws[0] };
         let sorted = |v: &[f32]| {

@@ -9,13 +9,22 @@
 //! voxels, encoder sites, dilated voxels, kept boxes) stays on the GPU as a device count: there is no
 //! other host sync in a frame.
 //!
+//! [`Detector::detect_frame`] takes a [`FrameData`] as read from disk: the raw 8-bit images are
+//! uploaded packed and warped on the GPU (`ops::image_warp`, the first kernel of the same single
+//! submission), and the frame's calibration is used: when it differs from the prepared rig the
+//! calibration-dependent parts are rebuilt first ([`Detector::set_rig`]).
+//!
 //! The readback buffer is `[report words | detections]`: the last kernels of a frame copy the
 //! voxelizer's, the encoder's and the dilation's counters in front of the kept boxes, so
 //! [`Detections::report`] ([`FrameReport`]: NaN/Inf points, points out of range, voxels over
 //! `max_voxels`, ...) arrives with the boxes in the same download. [`Detector::dump_intermediates`]
 //! writes every named intermediate to one safetensors file (host syncs: for debugging, not a frame).
 
-use crate::error::{shape_err, Result};
+use std::time::Instant;
+
+use crate::calib::{test_time_aug, CameraCalib, Mat4};
+use crate::error::{shape_err, Error, Result};
+use crate::frame::{FrameData, RgbImage};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
 use crate::model::camera::{CameraBranch, CameraKernels, CameraRig};
 use crate::model::config::Config;
@@ -28,6 +37,7 @@ use crate::model::sparse_encoder::SparseEncoder;
 use crate::model::svdb::{Svdb, SvdbRun};
 use crate::ops::box_decode::{Detections, ROW};
 use crate::ops::copy::copy;
+use crate::ops::image_warp::{affine_from_aug, ImageWarp};
 use crate::ops::voxelize::{VoxelStats, Voxelize, VoxelizeDesc, STATS};
 use crate::ops::{Count, Passes};
 
@@ -50,9 +60,23 @@ struct Named {
     count: Option<(Tensor, String)>,
 }
 
+/// Where the host time of one [`Detector::detect_frame`] went (milliseconds).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameTiming {
+    /// Rebuilding the calibration-dependent parts for a new rig; 0 when the rig was unchanged.
+    pub rig_rebuild_ms: f64,
+    /// Checking the frame and writing points and packed images into the input buffers.
+    pub upload_ms: f64,
+    /// The one submission (warp and whole graph) and the detections readback, waited for.
+    pub gpu_ms: f64,
+}
+
 /// The prepared detector for one config, weights and camera rig.
 pub struct Detector {
     cfg: Config,
+    rig: CameraRig,
+    warp: ImageWarp,
+    warp_kernel: Kernel,
     max_points: usize,
     points: Tensor,
     point_count: Tensor,
@@ -65,13 +89,46 @@ pub struct Detector {
     svdb_run: SvdbRun,
     _sbdb: Sbdb,
     sbdb_run: SbdbCascadeRun,
-    _head: Head,
+    sbdb_out: Tensor,
+    head: Head,
     head_run: HeadRun,
     /// The frame's one readback, `[report words | 1 + 11 P detections]`, and the copies filling it.
     frame_out: Tensor,
     report_words: usize,
     report_run: Vec<Kernel>,
-    named: Vec<Named>,
+}
+
+/// The copies that fill `frame_out`: voxelizer, encoder and dilation counters (layout:
+/// model::report::FIXED_WORDS), then the detections. Rebuilt with the head's kernels.
+fn report_kernels(
+    gpu: &Gpu,
+    frame_out: &Tensor,
+    voxelize: &Voxelize,
+    encoder: &SparseEncoder,
+    svdb_run: &SvdbRun,
+    detections: &Tensor,
+) -> Result<Vec<Kernel>> {
+    let bev = match encoder.outputs().last() {
+        Some((name, t)) if name == "encoder_bev" => t.clone(),
+        _ => return shape_err(OP, "the sparse encoder has no encoder_bev output"),
+    };
+    let dropped = encoder.dropped();
+    let report_words = FIXED_WORDS + dropped.len();
+    let det_words = detections.numel();
+    if frame_out.numel() != report_words + det_words {
+        return shape_err(OP, format!("readback of {} words for {report_words} + {det_words}", frame_out.numel()));
+    }
+    let at = |offset: usize, len: usize| frame_out.view(offset, &[len]);
+    let mut run = vec![
+        copy(gpu, voxelize.stats(), &at(0, STATS)?)?,
+        copy(gpu, &bev.count, &at(STATS, 1)?)?,
+        copy(gpu, svdb_run.dilation_stats(), &at(STATS + 1, 5)?)?,
+    ];
+    for (i, d) in dropped.iter().enumerate() {
+        run.push(copy(gpu, d, &at(FIXED_WORDS + i, 1)?)?);
+    }
+    run.push(copy(gpu, detections, &at(report_words, det_words)?)?);
+    Ok(run)
 }
 
 impl Detector {
@@ -111,22 +168,46 @@ impl Detector {
         let head = Head::load(gpu, weights, &cfg)?;
         let head_run = head.kernels(gpu, &sbdb_out, &camera.bev, &camera.fpn, &rig.keyego)?;
 
-        // The report words in front of the detections (layout: model::report::FIXED_WORDS).
-        let dropped = encoder.dropped();
-        let report_words = FIXED_WORDS + dropped.len();
-        let det_words = head_run.detections.numel();
-        let frame_out = gpu.zeros(&[report_words + det_words], DType::U32)?;
-        let at = |offset: usize, len: usize| frame_out.view(offset, &[len]);
-        let mut report_run = vec![
-            copy(gpu, voxelize.stats(), &at(0, STATS)?)?,
-            copy(gpu, &bev.count, &at(STATS, 1)?)?,
-            copy(gpu, svdb_run.dilation_stats(), &at(STATS + 1, 5)?)?,
-        ];
-        for (i, d) in dropped.iter().enumerate() {
-            report_run.push(copy(gpu, d, &at(FIXED_WORDS + i, 1)?)?);
-        }
-        report_run.push(copy(gpu, &head_run.detections, &at(report_words, det_words)?)?);
+        let cam = &cfg.camera;
+        let (post_rot, post_tran) = test_time_aug(cam.src_size_hw, cam.input_size_hw, cam.resize_test);
+        let affine = affine_from_aug(&post_rot, &post_tran)?;
+        let warp = ImageWarp::new(gpu, rig.own.len(), cam.src_size_hw, cam.input_size_hw, &affine)?;
+        let warp_kernel = warp.kernel(gpu, &camera.images)?;
 
+        let report_words = FIXED_WORDS + encoder.dropped().len();
+        let frame_out = gpu.zeros(&[report_words + head_run.detections.numel()], DType::U32)?;
+        let report_run = report_kernels(gpu, &frame_out, &voxelize, &encoder, &svdb_run, &head_run.detections)?;
+        Ok(Detector {
+            cfg,
+            rig,
+            warp,
+            warp_kernel,
+            max_points,
+            points,
+            point_count,
+            camera,
+            camera_run,
+            voxelize,
+            voxelize_run,
+            encoder,
+            _svdb: svdb,
+            svdb_run,
+            _sbdb: sbdb,
+            sbdb_run,
+            sbdb_out,
+            head,
+            head_run,
+            frame_out,
+            report_words,
+            report_run,
+        })
+    }
+
+    /// The named intermediates (ARCHITECTURE.md §7) of the current kernels.
+    fn named(&self) -> Vec<Named> {
+        let (camera, svdb_run, sbdb_run, head_run) = (&self.camera, &self.svdb_run, &self.sbdb_run, &self.head_run);
+        let (voxelize, encoder, sbdb_out) = (&self.voxelize, &self.encoder, &self.sbdb_out);
+        let voxel_count = voxelize.count();
         let mut named = Vec::new();
         let mut dense =
             |name: &str, t: &Tensor| named.push(Named { name: name.to_string(), tensor: t.clone(), count: None });
@@ -143,7 +224,7 @@ impl Detector {
         for (i, t) in sbdb_run.layer_outs.iter().enumerate() {
             dense(&format!("sbdb.layer{i}.out"), t);
         }
-        dense("sbdb.out", &sbdb_out);
+        dense("sbdb.out", sbdb_out);
         dense("head.shared_feat", &head_run.shared_feat);
         dense("head.dense_fuse_feat", &head_run.dense_fuse_feat);
         dense("head.dense_heatmap", &head_run.dense_heatmap);
@@ -172,27 +253,7 @@ impl Detector {
         ] {
             sparse(&format!("svdb.{name}"), t, &n, "svdb.input_coords");
         }
-        Ok(Detector {
-            cfg,
-            max_points,
-            points,
-            point_count,
-            camera,
-            camera_run,
-            voxelize,
-            voxelize_run,
-            encoder,
-            _svdb: svdb,
-            svdb_run,
-            _sbdb: sbdb,
-            sbdb_run,
-            _head: head,
-            head_run,
-            frame_out,
-            report_words,
-            report_run,
-            named,
-        })
+        named
     }
 
     pub fn config(&self) -> &Config {
@@ -201,12 +262,76 @@ impl Detector {
     pub fn max_points(&self) -> usize {
         self.max_points
     }
+    /// The calibration the kernels are prepared for.
+    pub fn rig(&self) -> &CameraRig {
+        &self.rig
+    }
+
+    /// The rig of `frame`: its cameras (in config order, as [`FrameData::read`] returns them) with the
+    /// config's test-time augmentation, `sensor2keyego` through the per-camera `ego2global` (identity
+    /// where a camera has none; no pose at all means identity poses). Singular or non-finite
+    /// calibrations are an error naming the camera.
+    pub fn frame_rig(&self, frame: &FrameData) -> Result<CameraRig> {
+        Detector::rig_for(&self.cfg, frame)
+    }
+
+    /// [`Detector::frame_rig`] for `cfg` before a detector exists (to build one for a first frame).
+    pub fn rig_for(cfg: &Config, frame: &FrameData) -> Result<CameraRig> {
+        let names = &cfg.camera.names;
+        if frame.cameras.len() != names.len() || frame.cameras.iter().zip(names).any(|(c, n)| &c.name != n) {
+            let got: Vec<&str> = frame.cameras.iter().map(|c| c.name.as_str()).collect();
+            return Err(Error::Invalid(format!("the frame's cameras {got:?} are not the config's {names:?}")));
+        }
+        let c = &cfg.camera;
+        let (post_rot, post_tran) = test_time_aug(c.src_size_hw, c.input_size_hw, c.resize_test);
+        let mut cams = Vec::with_capacity(frame.cameras.len());
+        for c in &frame.cameras {
+            let cam = CameraCalib { intrinsics: c.intrinsics, sensor2ego: c.sensor2ego, post_rot, post_tran };
+            cam.validate(&format!("camera {}", c.name))?;
+            cams.push(cam);
+        }
+        let poses: Option<Vec<Mat4>> = frame.cameras.iter().any(|c| c.ego2global.is_some()).then(|| {
+            let identity = std::array::from_fn(|r| std::array::from_fn(|c| if r == c { 1.0 } else { 0.0 }));
+            frame.cameras.iter().map(|c| c.ego2global.unwrap_or(identity)).collect()
+        });
+        CameraRig::new(&cams, poses.as_deref()).map_err(|e| match e {
+            Error::Invalid(m) => Error::Invalid(format!("the frame's ego2global poses: {m}")),
+            other => other,
+        })
+    }
+
+    /// Prepares the kernels for another calibration: the depth-map projections, the lift-splat's
+    /// intervals (a host-side sort of every frustum point: the bulk of the cost) and the head's
+    /// image-sampling matrices are rebuilt, and the camera branch's and head's kernels prepared anew
+    /// (bind groups; pipelines are cached). Weights, buffers and every other block stay. On error the
+    /// detector keeps its previous rig.
+    pub fn set_rig(&mut self, gpu: &Gpu, rig: CameraRig) -> Result<()> {
+        if rig.own.len() != self.rig.own.len() {
+            return shape_err(OP, format!("a rig of {} cameras for {}", rig.own.len(), self.rig.own.len()));
+        }
+        let head_run = self.head.kernels(gpu, &self.sbdb_out, &self.camera.bev, &self.camera.fpn, &rig.keyego)?;
+        let report_run =
+            report_kernels(gpu, &self.frame_out, &self.voxelize, &self.encoder, &self.svdb_run, &head_run.detections)?;
+        let old = self.rig.clone();
+        self.camera.set_rig(gpu, &rig)?;
+        match self.camera.kernels(gpu, &self.points, Some(&self.point_count)) {
+            Ok(run) => self.camera_run = run,
+            Err(e) => {
+                self.camera.set_rig(gpu, &old)?;
+                return Err(e);
+            }
+        }
+        self.head_run = head_run;
+        self.report_run = report_run;
+        self.rig = rig;
+        Ok(())
+    }
     /// The `[Ncam, 3, H_in, W_in]` shape [`Frame::images`] must have.
     pub fn image_shape(&self) -> &[usize] {
         self.camera.images.shape()
     }
 
-    /// Every kernel of a frame in execution order (one submission): camera branch, voxelization,
+    /// Every kernel of a prepared-image frame in execution order (one submission): camera branch, voxelization,
     /// sparse encoder, SVDB, SBDB, head, then the copies into the readback buffer.
     pub fn kernels(&self) -> Vec<&Kernel> {
         let mut ks = self.camera_run.all();
@@ -219,16 +344,31 @@ impl Detector {
         ks
     }
 
-    /// Checks `frame` and writes it into the input buffers; returns its number of points.
-    fn upload(&self, gpu: &Gpu, frame: &Frame) -> Result<usize> {
+    /// Checks `points [N, F]` (values) and the capacity.
+    fn check_points(&self, points: &[f32]) -> Result<usize> {
         let f = self.cfg.lidar.point_features;
-        if !frame.points.len().is_multiple_of(f) {
-            return shape_err(OP, format!("{} point values are not rows of {f} features", frame.points.len()));
+        if !points.len().is_multiple_of(f) {
+            return shape_err(OP, format!("{} point values are not rows of {f} features", points.len()));
         }
-        let n = frame.points.len() / f;
+        let n = points.len() / f;
         if n > self.max_points {
             return shape_err(OP, format!("{n} points exceed the prepared max_points {}", self.max_points));
         }
+        Ok(n)
+    }
+
+    /// Writes checked points and their count into the input buffers.
+    fn upload_points(&self, gpu: &Gpu, points: &[f32]) -> Result<()> {
+        let n = self.check_points(points)?;
+        if n > 0 {
+            gpu.write(&self.points.view(0, &[n, self.cfg.lidar.point_features])?, points)?;
+        }
+        gpu.write(&self.point_count, &[n as u32])
+    }
+
+    /// Checks `frame` and writes it into the input buffers; returns its number of points.
+    fn upload(&self, gpu: &Gpu, frame: &Frame) -> Result<usize> {
+        let n = self.check_points(frame.points)?;
         let want = self.image_shape();
         if frame.image_shape[..] != want[..] || frame.images.len() != self.camera.images.numel() {
             return shape_err(
@@ -240,10 +380,7 @@ impl Detector {
                 ),
             );
         }
-        if n > 0 {
-            gpu.write(&self.points.view(0, &[n, f])?, frame.points)?;
-        }
-        gpu.write(&self.point_count, &[n as u32])?;
+        self.upload_points(gpu, frame.points)?;
         gpu.write(&self.camera.images, frame.images)?;
         Ok(n)
     }
@@ -266,6 +403,44 @@ impl Detector {
         let mut d = Detections::from_words(detections)?;
         d.report = FrameReport::from_words(points, report);
         Ok(d)
+    }
+
+    /// Runs a frame as read from disk: the frame's rig (see [`Detector::frame_rig`]) replaces the
+    /// prepared one when it differs ([`Detector::set_rig`]); points and the packed 8-bit images are
+    /// uploaded; the image warp and every kernel of [`Detector::kernels`] run in one submission; one
+    /// readback of the detections. Agrees bit for bit with [`Detector::detect`] on the same images
+    /// warped by `reference::image_warp`.
+    pub fn detect_frame(&mut self, gpu: &Gpu, frame: &FrameData) -> Result<(Detections, FrameTiming)> {
+        let mut timing = FrameTiming::default();
+        let t = Instant::now();
+        let rig = self.frame_rig(frame)?;
+        if frame.point_features != self.cfg.lidar.point_features {
+            return shape_err(
+                OP,
+                format!(
+                    "points of {} features, the config has {}",
+                    frame.point_features, self.cfg.lidar.point_features
+                ),
+            );
+        }
+        let n = self.check_points(&frame.points)?;
+        let images: Vec<&RgbImage> = frame.cameras.iter().map(|c| &c.image).collect();
+        self.warp.check(&images)?;
+        if rig != self.rig {
+            self.set_rig(gpu, rig)?;
+            timing.rig_rebuild_ms = t.elapsed().as_secs_f64() * 1e3;
+        }
+        let t = Instant::now();
+        self.upload_points(gpu, &frame.points)?;
+        self.warp.upload(gpu, &images)?;
+        timing.upload_ms = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        let mut ks = vec![&self.warp_kernel];
+        ks.extend(self.kernels());
+        gpu.run(&ks)?;
+        let det = self.read_frame(gpu, n as u32)?;
+        timing.gpu_ms = t.elapsed().as_secs_f64() * 1e3;
+        Ok((det, timing))
     }
 
     /// The last frame's voxelization counters (points outside the range, non-finite, voxels over
@@ -291,8 +466,8 @@ impl Detector {
     }
 
     /// The names [`Detector::intermediate`] reads (ARCHITECTURE.md §7).
-    pub fn intermediate_names(&self) -> Vec<&str> {
-        self.named.iter().map(|n| n.name.as_str()).collect()
+    pub fn intermediate_names(&self) -> Vec<String> {
+        self.named().into_iter().map(|n| n.name).collect()
     }
 
     /// The named intermediate of the last [`Detector::detect`] as f32 values and its shape (integer
@@ -306,7 +481,8 @@ impl Detector {
     /// [`Detector::intermediate`] in the tensor's own type: f32, or i32 for the integer tensors (u32
     /// masks, counts and keys are below 2^31). Rows in the detector's order.
     pub fn host_intermediate(&self, gpu: &Gpu, name: &str) -> Result<HostTensor> {
-        let Some(n) = self.named.iter().find(|n| n.name == name) else {
+        let named = self.named();
+        let Some(n) = named.iter().find(|n| n.name == name) else {
             return shape_err(OP, format!("no intermediate `{name}`; known: {}", self.intermediate_names().join(", ")));
         };
         let mut t = n.tensor.clone();
@@ -336,7 +512,7 @@ impl Detector {
     pub fn host_intermediates(&self, gpu: &Gpu) -> Result<Vec<HostTensor>> {
         let mut out = Vec::new();
         let mut orders: Vec<(String, Vec<usize>)> = Vec::new();
-        for n in &self.named {
+        for n in &self.named() {
             let mut t = self.host_intermediate(gpu, &n.name)?;
             if let Some((_, coords)) = &n.count {
                 if !orders.iter().any(|(c, _)| c == coords) {

@@ -10,6 +10,7 @@ pub mod gpu;
 pub mod model;
 pub mod ops;
 pub mod reference;
+pub mod synth;
 
 pub use error::{Error, Result};
 pub use gpu::{DType, Gpu, GpuOptions, Kernel, Tensor};

@@ -38,6 +38,55 @@ enum Command {
         #[arg(long, default_value = "")]
         prefix: String,
     },
+    /// Write synthetic frames: random nuScenes-class boxes on a ground plane (z = 0 in the ego frame),
+    /// seen by a 32-beam spinning LiDAR over several sweeps and by the config's cameras in a
+    /// nuScenes-like rig. Frame i goes to OUT/<i as 6 digits>/ (frame.json, points.bin, one PNG per
+    /// camera, gt.json with the boxes and their key-sweep LiDAR point counts) and uses seed SEED + i,
+    /// so disjoint seed ranges give disjoint frames.
+    Synth {
+        /// The model configuration (configs/*.json): classes, point-cloud range, cameras and image size.
+        #[arg(long)]
+        config: PathBuf,
+        /// The directory to write the frames into (created if needed).
+        #[arg(long)]
+        out: PathBuf,
+        /// How many frames to write.
+        #[arg(long, default_value_t = 1)]
+        frames: usize,
+        /// Seed of the first frame.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// LiDAR sweeps per frame (the key sweep and earlier ones, 0.05 s apart).
+        #[arg(long, default_value_t = 10)]
+        sweeps: usize,
+        /// LiDAR azimuth steps per revolution.
+        #[arg(long, default_value_t = 1080)]
+        azimuth_steps: usize,
+    },
+}
+
+fn synth(config: &Path, out: &Path, frames: usize, seed: u64, sweeps: usize, azimuth_steps: usize) -> Result<bool> {
+    use bevdilation::synth::{synth_frame, write_frame, LidarParams, SynthParams};
+    let cfg = Config::load(config)?;
+    let params =
+        SynthParams { lidar: LidarParams { sweeps, azimuth_steps, ..LidarParams::default() }, ..Default::default() };
+    let start = std::time::Instant::now();
+    let (mut points, mut boxes) = (0, 0);
+    for i in 0..frames {
+        let (frame, gt) = synth_frame(&cfg, &params, seed.wrapping_add(i as u64))?;
+        points += frame.num_points();
+        boxes += gt.boxes.len();
+        write_frame(&out.join(format!("{i:06}")), &frame, &gt)?;
+    }
+    println!(
+        "wrote {frames} synthetic frames for `{}` to {} ({} points and {} boxes per frame on average, {:.2} s per frame)",
+        cfg.name,
+        out.display(),
+        points / frames.max(1),
+        boxes / frames.max(1),
+        start.elapsed().as_secs_f64() / frames.max(1) as f64
+    );
+    Ok(true)
 }
 
 fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
@@ -115,6 +164,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Devices => devices(),
         Command::Weights { config, check, prefix } => weights(&config, check.as_deref(), &prefix),
+        Command::Synth { config, out, frames, seed, sweeps, azimuth_steps } => {
+            synth(&config, &out, frames, seed, sweeps, azimuth_steps)
+        }
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -306,6 +306,16 @@ fn look() {
                 b.label, b.center[0], b.center[1], b.velocity[0], b.velocity[1], b.num_lidar_pts
             );
         }
+        // Stage timings of the same frame (release: `cargo test --release --test synth -- --ignored`).
+        let scene = Scene::random(&cfg, &SceneParams::default(), 1).unwrap();
+        let t = std::time::Instant::now();
+        let s = scan(&scene, &LidarParams::default(), 1);
+        let scan_s = t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
+        for cam in rig(&cfg.camera.names, cfg.camera.src_size_hw).unwrap() {
+            render(&scene, &cam, cfg.camera.src_size_hw).unwrap();
+        }
+        println!("  lidar {scan_s:.3} s ({} points), cameras {:.3} s", s.len(), t.elapsed().as_secs_f64());
         for cam in &frame.cameras {
             write_png(Path::new(&format!("/tmp/synth-look-{}-{}.png", cfg.name, cam.name)), &cam.image).unwrap();
         }

@@ -14,6 +14,7 @@ pub mod model;
 pub mod nuscenes;
 pub mod ops;
 pub mod reference;
+pub mod synth;
 
 pub use error::{Error, Result};
 pub use gpu::{DType, Gpu, GpuOptions, Kernel, Tensor};

@@ -183,8 +183,12 @@ def load_legacy(path):
     keys, then per key an int64 element count and the raw elements."""
     with open(path, "rb") as f:
         plain = lambda: RestrictedUnpickler(f, {}, legacy=True).load()  # noqa: E731
-        if plain() != LEGACY_MAGIC:
-            raise ConvertError("not a PyTorch checkpoint (a pickle without torch's magic number)")
+        try:
+            magic = plain()
+        except (pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError, KeyError, ConvertError):
+            magic = None
+        if magic != LEGACY_MAGIC:
+            raise ConvertError("not a PyTorch checkpoint (no torch magic number at the start)")
         plain()  # protocol version
         sys_info = plain()
         if isinstance(sys_info, dict) and not sys_info.get("little_endian", True):

@@ -199,6 +199,14 @@ fn refuses_a_pickle_that_calls_os_system() {
 }
 
 #[test]
+fn refuses_a_view_claiming_terabytes() {
+    if !have_python() {
+        return;
+    }
+    assert_refused("huge", &data("checkpoint-huge-view.pth"), "x: shape [1048576, 1048576] is implausibly large");
+}
+
+#[test]
 fn refuses_truncated_and_foreign_files() {
     if !have_python() {
         return;

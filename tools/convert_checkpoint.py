@@ -54,6 +54,7 @@ STORAGE_TYPES = {
 }
 FLOAT_DTYPES = ("F32", "F16", "BF16", "F64")
 LEGACY_MAGIC = 0x1950A86A20F9469CFC6C
+MAX_TENSOR_BYTES = 1 << 34
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -252,6 +253,9 @@ def contiguous_bytes(name, t):
         return b""
     if t.offset < 0 or any(st < 0 for st in t.stride) or any(d < 0 for d in t.shape):
         raise ConvertError(f"{name}: negative offset, size or stride")
+    if n * item > MAX_TENSOR_BYTES:
+        # Stride-0 views can claim any size over a small storage.
+        raise ConvertError(f"{name}: shape {list(t.shape)} is implausibly large ({n * item} bytes)")
     if t.offset + sum((d - 1) * st for d, st in zip(t.shape, t.stride)) >= s.numel:
         raise ConvertError(f"{name}: shape {list(t.shape)} / stride {list(t.stride)} reach past its storage")
     # Merge dimensions that are contiguous with the next one, drop size-1 dimensions.

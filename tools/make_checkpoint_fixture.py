@@ -13,6 +13,7 @@ tools/torch_reference/README.md's venv):
 - checkpoint-small-expected.safetensors: what the converter must write, by torch + safetensors themselves: under
   `keep/<name>` the kept tensors made contiguous in their own dtype, and under `f32/`, `f16/`, `bf16/` the same
   converted by torch's `.to(dtype)` (round to nearest even);
+- checkpoint-huge-view.pth: a state dict whose one tensor is a stride-0 view claiming 2^40 elements (4 TiB);
 - checkpoint-evil.pth: a zip archive shaped like a checkpoint whose pickle calls `os.system("touch
   converter-pwned")`; the converter must refuse it without running anything.
 """
@@ -96,6 +97,8 @@ def main():
     torch.save(checkpoint(sd), path("checkpoint-small.pth"))
     torch.save(checkpoint(sd), path("checkpoint-small-legacy.pth"), _use_new_zipfile_serialization=False)
     save_file(expected(sd), path("checkpoint-small-expected.safetensors"))
+    # A stride-0 view claiming 2^40 elements over a one-element storage.
+    torch.save({"state_dict": {"x": torch.zeros(1).expand(2**20, 2**20)}}, path("checkpoint-huge-view.pth"))
     with zipfile.ZipFile(path("checkpoint-evil.pth"), "w") as z:
         z.writestr("evil/data.pkl", pickle.dumps({"state_dict": {"x": Evil()}}, protocol=2))
         z.writestr("evil/byteorder", "little")

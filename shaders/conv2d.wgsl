@@ -22,9 +22,23 @@ fn mm_dims() -> vec4<u32> {
     return vec4<u32>(p.cout / p.groups, p.ho * p.wo, (p.cin / p.groups) * p.kh * p.kw, p.groups);
 }
 
-// Weight rows are padded with zeros to a multiple of 4 (kp) so they can be read as vec4s.
+// Weight rows are padded with zeros to a multiple of 4 (kp) so they can be read as vec4s. When WT_ROW3,
+// the weight is in conv2d_row3.wgsl's layout instead ([cout, kh, cgp, 4]: tap kx in lane kx of a vec4, cg
+// padded to cgp = a multiple of 8) and is read one value at a time (A_VEC4 off).
+override WT_ROW3: bool = false;
+
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
     let d = mm_dims();
+    if (WT_ROW3) {
+        let cg = p.cin / p.groups;
+        let t = k / cg;
+        let ci = k - t * cg;
+        let ky = t / p.kw;
+        let kx = t - ky * p.kw;
+        let cgp = (cg + 7u) & ~7u;
+        let j = (((g * d.x + m) * p.kh + ky) * cgp + ci) * 4u + kx;
+        return select(0.0, wt[min(j >> 2u, arrayLength(&wt) - 1u)][j & 3u], m < d.x && k < d.z);
+    }
     let kp = (d.z + 3u) & ~3u;
     let i = (g * d.x + m) * kp + k;
     return select(0.0, wt[min(i >> 2u, arrayLength(&wt) - 1u)][i & 3u], m < d.x && k < kp);

@@ -16,17 +16,69 @@ fn check(d: Conv2dDesc, h: usize, w: usize, core: Option<MatmulCore>, seed: u64)
     let x = rng.vec(d.cin * h * w, -1.0, 1.0);
     let wt = rng.vec(d.cout * d.cin / d.groups * d.kernel[0] * d.kernel[1], -1.0, 1.0);
     let b = rng.vec(d.cout, -1.0, 1.0);
-    let mut conv = Conv2d::new(gpu, d, &wt, Some(&b)).unwrap();
-    if let Some(c) = core {
-        conv = conv.with_core(c);
-    }
+    let conv = match core {
+        Some(c) => Conv2d::new_on(gpu, d, &wt, Some(&b), c).unwrap(),
+        None => Conv2d::new(gpu, d, &wt, Some(&b)).unwrap(),
+    };
+    check_conv(&conv, &x, &wt, &b, h, w, 0, &format!("({core:?})"));
+}
+
+/// Runs `conv` on `x` placed `x_off` elements into its buffer and compares with the reference.
+#[allow(clippy::too_many_arguments)]
+fn check_conv(conv: &Conv2d, x: &[f32], wt: &[f32], b: &[f32], h: usize, w: usize, x_off: usize, what: &str) {
+    let gpu = gpu();
+    let d = conv.desc;
     let (ho, wo) = d.out_size(h, w).unwrap();
-    let xt = gpu.upload(&x, &[d.cin, h, w]).unwrap();
+    let mut padded = vec![7.0f32; x_off];
+    padded.extend(x);
+    padded.extend([f32::NAN; 5]);
+    let buf = gpu.upload(&padded, &[padded.len()]).unwrap();
+    let xt = buf.view(x_off, &[d.cin, h, w]).unwrap();
     let out = gpu.zeros(&[d.cout, ho, wo], DType::F32).unwrap();
     gpu.run(&[&conv.kernel(gpu, &xt, &out, &Epilogue::default()).unwrap()]).unwrap();
-    let want = conv2d(&d, &x, h, w, &wt, Some(&b));
+    let want = conv2d(&d, x, h, w, wt, Some(b));
     let k = d.cin / d.groups * d.kernel[0] * d.kernel[1];
-    assert_close(gpu, &out, &want, tolerance(k), &format!("{d:?} on {h}x{w} ({core:?})"));
+    assert_close(gpu, &out, &want, tolerance(k), &format!("{d:?} on {h}x{w} at offset {x_off} {what}"));
+}
+
+#[test]
+fn row3_and_pointwise_paths() {
+    // Kernels 3 wide with stride 1 and padding 1 along x run conv2d_row3 on the subgroup core when w % 4 == 0
+    // and the input offset is a multiple of 4, else the generic kernel on the same weight layout; 1x1s run
+    // as a GEMM. The input buffer has NaNs after the tensor and junk before it: reads outside must not leak.
+    let gpu = gpu();
+    let sq = Conv2dDesc::square;
+    let cases = [
+        (sq(19, 21, 3, 1, 1), 13, 12, 0), // odd channels (not a multiple of 8), rows < 64, w % 4 == 0
+        (sq(16, 80, 3, 1, 1), 9, 36, 4),  // 2 row tiles, several pixel tiles, offset view
+        (sq(16, 80, 3, 1, 1), 9, 36, 3),  // unaligned offset: generic kernel on the row3 layout
+        (sq(8, 24, 3, 1, 1), 5, 4, 0),    // w = 4: no neighbour inside the image on either side
+        (sq(8, 24, 3, 1, 1), 6, 10, 0),   // w % 4 != 0: generic kernel on the row3 layout
+        (sq(5, 70, 3, 1, 1), 1, 4, 0),    // one row
+        (Conv2dDesc { stride: [2, 1], ..sq(12, 17, 3, 1, 1) }, 11, 20, 0), // vertical stride
+        (Conv2dDesc { kernel: [5, 3], padding: [2, 1], dilation: [2, 1], ..sq(9, 20, 3, 1, 1) }, 12, 8, 0),
+        (Conv2dDesc { kernel: [1, 3], padding: [0, 1], ..sq(9, 20, 3, 1, 1) }, 7, 8, 0), // one kernel row
+        (Conv2dDesc { groups: 2, ..sq(10, 36, 3, 1, 1) }, 8, 12, 0),                     // groups
+        (sq(12, 40, 1, 1, 0), 7, 9, 0), // 1x1 as a GEMM, h*w odd (B read as scalars)
+        (sq(16, 40, 1, 1, 0), 6, 8, 4), // 1x1 as a GEMM, B as vec4s, offset view
+        (sq(16, 40, 1, 1, 0), 6, 8, 1), // 1x1 as a GEMM, unaligned offset
+        (sq(6, 40, 1, 1, 0), 6, 8, 0),  // 1x1 with cin % 4 != 0: implicit GEMM
+    ];
+    for core in MatmulCore::available(gpu) {
+        for (i, &(d, h, w, off)) in cases.iter().enumerate() {
+            let mut rng = Rng::new(400 + i as u64);
+            let x = rng.vec(d.cin * h * w, -1.0, 1.0);
+            let wt = rng.vec(d.cout * d.cin / d.groups * d.kernel[0] * d.kernel[1], -1.0, 1.0);
+            let b = rng.vec(d.cout, -1.0, 1.0);
+            let conv = Conv2d::new_on(gpu, d, &wt, Some(&b), core).unwrap();
+            check_conv(&conv, &x, &wt, &b, h, w, off, &format!("({core:?})"));
+            // A weight laid out for one core run on the other.
+            let other = if core == MatmulCore::Subgroup { MatmulCore::Tiled } else { MatmulCore::Subgroup };
+            if MatmulCore::available(gpu).contains(&other) {
+                check_conv(&conv.with_core(other), &x, &wt, &b, h, w, off, &format!("({core:?} layout on {other:?})"));
+            }
+        }
+    }
 }
 
 #[test]

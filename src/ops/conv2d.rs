@@ -1,7 +1,11 @@
 //! 2-D convolution, NCHW, batch 1: kernel, stride, padding, dilation and groups, with the fused
 //! epilogue. Dense and wide-group convolutions run as an implicit GEMM on the matmul cores
 //! (`shaders/conv2d.wgsl`); groups of few output channels (depthwise) run `shaders/conv2d_direct.wgsl`.
+//! On the subgroup core two shapes get their own path: kernels 3 wide with stride 1 and padding 1 along x
+//! run `shaders/conv2d_row3.wgsl` (input loads shared by the 3 horizontal taps), and 1x1 convolutions
+//! with stride 1 and no padding run as a plain GEMM (`ops::gemm`, B read as vec4s).
 
+use super::gemm::{gemm, ChannelAxis, GemmDesc};
 use super::matmul::{epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
@@ -11,6 +15,9 @@ use crate::reference::{conv2d as reference, Rng, Tol};
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv2d", "../../shaders/conv2d.wgsl");
 pub const DIRECT_SHADER: Shader =
     Shader { name: "conv2d_direct", parts: &[ACTIVATION, EPILOGUE, include_str!("../../shaders/conv2d_direct.wgsl")] };
+
+pub const ROW3_SHADER: Shader =
+    Shader { name: "conv2d_row3", parts: &[ACTIVATION, EPILOGUE, include_str!("../../shaders/conv2d_row3.wgsl")] };
 
 /// Groups with fewer output channels than this use the direct kernel.
 const DIRECT_BELOW: usize = 16;
@@ -45,6 +52,21 @@ impl Conv2dDesc {
         }
     }
 
+    /// Kernel 3 wide, stride 1, padding 1, dilation 1 along x: what `conv2d_row3.wgsl` computes.
+    fn is_row3(&self) -> bool {
+        self.kernel[1] == 3 && self.stride[1] == 1 && self.padding[1] == 1 && self.dilation[1] == 1
+    }
+
+    /// 1x1, stride 1, no padding, one group, input channels a multiple of 4: a plain GEMM
+    /// `out [cout, h*w] = w [cout, cin] * x [cin, h*w]` on the implicit GEMM's weight layout (kp = cin).
+    fn is_pointwise(&self) -> bool {
+        self.kernel == [1, 1]
+            && self.stride == [1, 1]
+            && self.padding == [0, 0]
+            && self.groups == 1
+            && self.cin % 4 == 0
+    }
+
     fn validate(&self) -> Result<()> {
         let ok = self.groups > 0
             && self.cin % self.groups == 0
@@ -59,17 +81,41 @@ impl Conv2dDesc {
     }
 }
 
+/// How the weight is stored on the GPU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Layout {
+    /// PyTorch's `[cout, cg, kh, kw]` (the direct kernel).
+    Direct,
+    /// `[cout, kh*kw*cg padded to a multiple of 4]`, k = (ky*kw + kx)*cg + ci (the implicit GEMM).
+    Im2col,
+    /// `[cout, kh, cgp, 4]`: tap kx in lane kx, cg padded to a multiple of 8 (`conv2d_row3.wgsl`).
+    Row3,
+}
+
 /// A convolution with its weights on the GPU, in the layout its kernel reads.
 pub struct Conv2d {
     pub desc: Conv2dDesc,
     weight: Tensor,
     bias: Option<Tensor>,
     core: Option<MatmulCore>,
+    layout: Layout,
 }
 
 impl Conv2d {
     /// `weight` in PyTorch's `[cout, cin/groups, kh, kw]` layout (fold any BatchNorm into it first).
     pub fn new(gpu: &Gpu, desc: Conv2dDesc, weight: &[f32], bias: Option<&[f32]>) -> Result<Conv2d> {
+        Conv2d::new_on(gpu, desc, weight, bias, MatmulCore::for_gpu(gpu))
+    }
+
+    /// [`Conv2d::new`] for a given matmul core: the weight is laid out for the kernels that core runs
+    /// (the row3 layout only for the subgroup core).
+    pub fn new_on(
+        gpu: &Gpu,
+        desc: Conv2dDesc,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        core: MatmulCore,
+    ) -> Result<Conv2d> {
         desc.validate()?;
         let [kh, kw] = desc.kernel;
         let cg = desc.cin / desc.groups;
@@ -84,29 +130,52 @@ impl Conv2d {
                 ),
             );
         }
-        let direct = desc.cout / desc.groups < DIRECT_BELOW;
-        let weight = if direct {
-            gpu.upload(weight, &[desc.cout, cg, kh, kw])?
+        let layout = if desc.cout / desc.groups < DIRECT_BELOW {
+            Layout::Direct
+        } else if core == MatmulCore::Subgroup && desc.is_row3() {
+            Layout::Row3
         } else {
-            // [cout, cg, kh, kw] -> [cout, kh, kw, cg]: the implicit GEMM's k runs over ci fastest;
-            // rows padded with zeros to a multiple of 4 so the kernel reads them as vec4s.
-            let kp = (kh * kw * cg).next_multiple_of(4);
-            let mut t = vec![0.0; desc.cout * kp];
-            for co in 0..desc.cout {
-                for ci in 0..cg {
-                    for tap in 0..kh * kw {
-                        t[co * kp + tap * cg + ci] = weight[(co * cg + ci) * kh * kw + tap];
+            Layout::Im2col
+        };
+        let weight = match layout {
+            Layout::Direct => gpu.upload(weight, &[desc.cout, cg, kh, kw])?,
+            Layout::Im2col => {
+                // [cout, cg, kh, kw] -> [cout, kh, kw, cg]: the implicit GEMM's k runs over ci fastest;
+                // rows padded with zeros to a multiple of 4 so the kernel reads them as vec4s.
+                let kp = (kh * kw * cg).next_multiple_of(4);
+                let mut t = vec![0.0; desc.cout * kp];
+                for co in 0..desc.cout {
+                    for ci in 0..cg {
+                        for tap in 0..kh * kw {
+                            t[co * kp + tap * cg + ci] = weight[(co * cg + ci) * kh * kw + tap];
+                        }
                     }
                 }
+                gpu.upload(&t, &[desc.cout, kp])?
             }
-            gpu.upload(&t, &[desc.cout, kp])?
+            Layout::Row3 => {
+                // [cout, cg, kh, 3] -> [cout, kh, cgp, 4], zeros in lane 3 and in the padded channels.
+                let cgp = cg.next_multiple_of(8);
+                let mut t = vec![0.0; desc.cout * kh * cgp * 4];
+                for co in 0..desc.cout {
+                    for ci in 0..cg {
+                        for ky in 0..kh {
+                            for kx in 0..3 {
+                                t[((co * kh + ky) * cgp + ci) * 4 + kx] = weight[((co * cg + ci) * kh + ky) * 3 + kx];
+                            }
+                        }
+                    }
+                }
+                gpu.upload(&t, &[desc.cout, kh * cgp * 4])?
+            }
         };
         let bias = bias.map(|b| gpu.upload(b, &[desc.cout])).transpose()?;
-        let core = (!direct).then(|| MatmulCore::for_gpu(gpu));
-        Ok(Conv2d { desc, weight, bias, core })
+        let core = (layout != Layout::Direct).then_some(core);
+        Ok(Conv2d { desc, weight, bias, core, layout })
     }
 
-    /// Forces a matmul core (implicit-GEMM convolutions only).
+    /// Forces a matmul core (implicit-GEMM convolutions only); the weight keeps the layout chosen at
+    /// construction, which every core can read (see [`Conv2d::new_on`]).
     pub fn with_core(mut self, core: MatmulCore) -> Conv2d {
         if self.core.is_some() {
             self.core = Some(core);
@@ -163,36 +232,63 @@ impl Conv2d {
         .into_iter()
         .map(|v| idx(OP, v))
         .collect::<Result<Vec<u32>>>()?;
-        match self.core {
-            Some(core) => MatmulLaunch {
-                op: OP,
-                shaders: &SHADERS,
-                core,
-                m: d.cout / d.groups,
-                n: ho * wo,
-                groups: d.groups,
-                channels: d.cout,
-                constants: vec![("A_VEC4", 1.0)],
-                params,
-            }
-            .kernel(gpu, &self.weight, x, out, &epi),
-            None => {
-                let label = format!("conv2d_direct {}->{} {:?} g{}", d.cin, d.cout, d.kernel, d.groups);
-                let grid = gpu.grid((d.cout * ho * wo).div_ceil(256) as u64)?;
-                epilogue_kernel(
-                    gpu,
-                    OP,
-                    label,
-                    &DIRECT_SHADER,
-                    vec![],
-                    &params,
-                    [&self.weight, x, out],
-                    &epi,
-                    d.cout,
-                    grid,
-                )
-            }
+        let Some(core) = self.core else {
+            let label = format!("conv2d_direct {}->{} {:?} g{}", d.cin, d.cout, d.kernel, d.groups);
+            let grid = gpu.grid((d.cout * ho * wo).div_ceil(256) as u64)?;
+            return epilogue_kernel(
+                gpu,
+                OP,
+                label,
+                &DIRECT_SHADER,
+                vec![],
+                &params,
+                [&self.weight, x, out],
+                &epi,
+                d.cout,
+                grid,
+            );
+        };
+        let subgroup = core == MatmulCore::Subgroup && MatmulCore::available(gpu).contains(&core);
+        if subgroup && self.layout == Layout::Row3 && w % 4 == 0 && x.offset() % 4 == 0 {
+            // wo = w here (kernel 3, stride 1, padding 1 along x), so a thread's 4 pixels share a row.
+            let mg = d.cout / d.groups;
+            let tiles = mg.div_ceil(64) * (ho * wo).div_ceil(64) * d.groups;
+            let label = format!("conv2d_row3 {}->{} {:?} g{} {h}x{w}", d.cin, d.cout, d.kernel, d.groups);
+            let grid = gpu.grid(tiles as u64)?;
+            return epilogue_kernel(
+                gpu,
+                OP,
+                label,
+                &ROW3_SHADER,
+                vec![],
+                &params,
+                [&self.weight, x, out],
+                &epi,
+                d.cout,
+                grid,
+            );
         }
+        if subgroup && self.layout == Layout::Im2col && d.is_pointwise() {
+            // The Im2col weight of a 1x1 with cin % 4 == 0 is the plain [cout, cin] matrix.
+            let a = self.weight.reshape(&[d.cout, d.cin])?;
+            let b = x.reshape(&[d.cin, h * w])?;
+            let c = out.reshape(&[d.cout, ho * wo])?;
+            let desc = GemmDesc { channels: ChannelAxis::Rows, core: Some(core), ..Default::default() };
+            return gemm(gpu, &a, &b, &c, &desc, &epi);
+        }
+        let row3 = self.layout == Layout::Row3;
+        MatmulLaunch {
+            op: OP,
+            shaders: &SHADERS,
+            core,
+            m: d.cout / d.groups,
+            n: ho * wo,
+            groups: d.groups,
+            channels: d.cout,
+            constants: vec![("A_VEC4", !row3 as u32 as f64), ("WT_ROW3", row3 as u32 as f64)],
+            params,
+        }
+        .kernel(gpu, &self.weight, x, out, &epi)
     }
 }
 

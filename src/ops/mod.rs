@@ -52,6 +52,7 @@ pub fn shaders() -> Vec<Shader> {
     v.push(copy::SHADER);
     v.extend(conv2d::SHADERS.both());
     v.push(conv2d::DIRECT_SHADER);
+    v.push(conv2d::ROW3_SHADER);
     v.extend(conv_transpose2d::SHADERS.both());
     v.push(causal_conv1d::SHADER);
     v.push(dcnv3::SHADER);

@@ -46,6 +46,23 @@ fn products_of_odd_sizes_on_every_core() {
 }
 
 #[test]
+fn tall_subgroup_tile() {
+    // The subgroup core's 128-row tile runs for m a multiple of 128 or m >= 512 (see MatmulShaders::for_rows):
+    // exact tiles, a partial last tile, k not a multiple of 4 or 32, transposes (A then read as scalars), groups.
+    let gpu = gpu();
+    for core in cores(gpu) {
+        let mut seed = 600;
+        for &(m, n, k) in &[(128, 64, 64), (128, 65, 33), (600, 20, 37), (256, 9, 130)] {
+            for (ta, tb) in [(false, false), (true, false), (false, true)] {
+                seed += 1;
+                check_product(gpu, core, 1, m, n, k, ta, tb, seed);
+            }
+        }
+        check_product(gpu, core, 2, 256, 12, 14, false, false, 650);
+    }
+}
+
+#[test]
 fn portable_core_without_subgroups() {
     let gpu = gpu_without_subgroups();
     assert_eq!(MatmulCore::available(gpu), vec![MatmulCore::Tiled]);
@@ -140,6 +157,18 @@ fn grid_beyond_65535_workgroups() {
         gpu.run(&[&gemm(gpu, &at, &bt, &out, &desc, &Epilogue::default()).unwrap()]).unwrap();
         let want: Vec<f32> = (0..g).map(|i| a[2 * i] * b[2 * i] + a[2 * i + 1] * b[2 * i + 1]).collect();
         assert_close(gpu, &out, &want, tolerance(2), &format!("{core:?} 70000 groups"));
+    }
+    // The same with 128-row products (the subgroup core's tall tile): 70000 tiles.
+    let m = 128;
+    let a = rng.vec(g * m * 2, -1.0, 1.0);
+    let at = gpu.upload(&a, &[g, m, 2]).unwrap();
+    for core in cores(gpu) {
+        let out = gpu.zeros(&[g, m, 1], DType::F32).unwrap();
+        let desc = GemmDesc { core: Some(core), ..Default::default() };
+        gpu.run(&[&gemm(gpu, &at, &bt, &out, &desc, &Epilogue::default()).unwrap()]).unwrap();
+        let want: Vec<f32> =
+            (0..g * m).map(|r| a[2 * r] * b[2 * (r / m)] + a[2 * r + 1] * b[2 * (r / m) + 1]).collect();
+        assert_close(gpu, &out, &want, tolerance(2), &format!("{core:?} 70000 groups of 128 rows"));
     }
 }
 

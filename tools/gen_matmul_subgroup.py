@@ -3,7 +3,8 @@
 
 The core is unrolled by hand because it must be: subgroupBroadcast takes a constant lane, and
 llvmpipe keeps private arrays (and dynamically indexed vectors) in memory. Edit this script, not the
-shader, then run `python3 tools/gen_matmul_subgroup.py`.
+shader, then run `python3 tools/gen_matmul_subgroup.py; ROWS=32 python3 tools/gen_matmul_subgroup.py` (the 64-row
+and the tall 128-row tile).
 """
 import os
 import pathlib
@@ -82,6 +83,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
 {stores}
 }}
 """
-out = pathlib.Path(os.environ.get("OUT", pathlib.Path(__file__).resolve().parent.parent / "shaders" / "matmul_subgroup.wgsl"))
+name = "matmul_subgroup.wgsl" if ROWS == 16 else "matmul_subgroup_tall.wgsl" if ROWS == 32 else None
+out = pathlib.Path(os.environ["OUT"]) if "OUT" in os.environ else pathlib.Path(__file__).resolve().parent.parent / "shaders" / name
 out.write_text(src)
 print(f"wrote {out}")

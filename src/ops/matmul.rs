@@ -12,6 +12,9 @@ use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
 pub const EPILOGUE: &str = include_str!("../../shaders/matmul_epilogue.wgsl");
 pub const COMMON: &str = include_str!("../../shaders/matmul_common.wgsl");
 pub const SUBGROUP_CORE: &str = include_str!("../../shaders/matmul_subgroup.wgsl");
+/// The subgroup core with 32 rows per thread (a 128 x 64 tile): half the B loads per multiply-add, for
+/// products with many rows.
+pub const SUBGROUP_TALL_CORE: &str = include_str!("../../shaders/matmul_subgroup_tall.wgsl");
 pub const TILED_CORE: &str = include_str!("../../shaders/matmul_tiled.wgsl");
 
 /// Environment variable forcing a core: `subgroup` or `tiled`.
@@ -54,12 +57,16 @@ impl MatmulCore {
     }
 }
 
-/// An operand part composed with both cores.
+/// An operand part composed with every core (the subgroup core in two tile heights).
 #[derive(Clone, Copy, Debug)]
 pub struct MatmulShaders {
     pub subgroup: Shader,
+    pub subgroup_tall: Shader,
     pub tiled: Shader,
 }
+
+/// Rows of the subgroup core's tall tile.
+pub const TALL_ROWS: usize = 128;
 
 impl MatmulShaders {
     pub fn get(&self, core: MatmulCore) -> &Shader {
@@ -68,8 +75,16 @@ impl MatmulShaders {
             MatmulCore::Tiled => &self.tiled,
         }
     }
-    pub fn both(&self) -> [Shader; 2] {
-        [self.subgroup, self.tiled]
+    /// The shader and its tile height for an `m`-row product on `core`: the tall subgroup tile where it
+    /// wastes no more rows than the 64-row one (m a multiple of 128, or m >= 512 where the waste is small).
+    pub fn for_rows(&self, core: MatmulCore, m: usize) -> (&Shader, usize) {
+        match core {
+            MatmulCore::Subgroup if m % TALL_ROWS == 0 || m >= 512 => (&self.subgroup_tall, TALL_ROWS),
+            _ => (self.get(core), 64),
+        }
+    }
+    pub fn all(&self) -> [Shader; 3] {
+        [self.subgroup, self.subgroup_tall, self.tiled]
     }
 }
 
@@ -87,6 +102,16 @@ macro_rules! matmul_shaders {
                     $crate::ops::matmul::COMMON,
                     include_str!($file),
                     $crate::ops::matmul::SUBGROUP_CORE,
+                ],
+            },
+            subgroup_tall: $crate::gpu::Shader {
+                name: concat!($name, "+subgroup_tall"),
+                parts: &[
+                    $crate::gpu::ACTIVATION,
+                    $crate::ops::matmul::EPILOGUE,
+                    $crate::ops::matmul::COMMON,
+                    include_str!($file),
+                    $crate::ops::matmul::SUBGROUP_TALL_CORE,
                 ],
             },
             tiled: $crate::gpu::Shader {
@@ -211,9 +236,10 @@ impl MatmulLaunch<'_> {
         if !MatmulCore::available(gpu).contains(&self.core) {
             return Err(Error::Invalid(format!("{}: the {:?} core needs 8-lane subgroups", self.op, self.core)));
         }
-        let tiles = self.m.div_ceil(64) * self.n.div_ceil(64) * self.groups;
-        let label = format!("{} {}x{}x{} ({:?})", self.op, self.groups, self.m, self.n, self.core);
-        let shader = self.shaders.get(self.core);
+        let (shader, tile_rows) = self.shaders.for_rows(self.core, self.m);
+        let tiles = self.m.div_ceil(tile_rows) * self.n.div_ceil(64) * self.groups;
+        let label =
+            format!("{} {}x{}x{} ({:?}, {tile_rows}-row tile)", self.op, self.groups, self.m, self.n, self.core);
         let grid = gpu.grid(tiles as u64)?;
         epilogue_kernel(gpu, self.op, label, shader, constants, &self.params, [a, b, out], epi, self.channels, grid)
     }

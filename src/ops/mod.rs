@@ -50,15 +50,15 @@ pub fn shaders() -> Vec<Shader> {
     v.push(compact::SHADER);
     v.push(compact::SHADER_PORTABLE);
     v.push(copy::SHADER);
-    v.extend(conv2d::SHADERS.both());
+    v.extend(conv2d::SHADERS.all());
     v.push(conv2d::DIRECT_SHADER);
     v.push(conv2d::ROW3_SHADER);
-    v.extend(conv_transpose2d::SHADERS.both());
+    v.extend(conv_transpose2d::SHADERS.all());
     v.push(causal_conv1d::SHADER);
     v.push(dcnv3::SHADER);
     v.push(dcnv3::SHADER_VEC4);
     v.push(elementwise::SHADER);
-    v.extend(gemm::SHADERS.both());
+    v.extend(gemm::SHADERS.all());
     v.push(hash_table::SHADER);
     v.push(layer_norm::SHADER);
     v.push(layer_norm::SHADER_PORTABLE);
@@ -85,7 +85,7 @@ pub fn shaders() -> Vec<Shader> {
     v.push(local_max::SHADER);
     v.push(point_sample::SHADER);
     v.push(sparse_conv::MAP_SHADER);
-    v.extend(sparse_conv::SHADERS.both());
+    v.extend(sparse_conv::SHADERS.all());
     v.push(voxelize::SHADER);
     v.push(bev_scatter::SHADER);
     v.push(svdb_dilate::SHADER);

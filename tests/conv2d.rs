@@ -59,14 +59,10 @@ fn row3_and_pointwise_paths() {
         (Conv2dDesc { kernel: [5, 3], padding: [2, 1], dilation: [2, 1], ..sq(9, 20, 3, 1, 1) }, 12, 8, 0),
         (Conv2dDesc { kernel: [1, 3], padding: [0, 1], ..sq(9, 20, 3, 1, 1) }, 7, 8, 0), // one kernel row
         (Conv2dDesc { groups: 2, ..sq(10, 36, 3, 1, 1) }, 8, 12, 0),                     // groups
-        (sq(24, 128, 3, 1, 1), 5, 24, 0),                                                // the tall 128-channel tile
-        (Conv2dDesc { groups: 2, ..sq(6, 256, 3, 1, 1) }, 3, 8, 0),                      // tall tile per group
-        (sq(5, 520, 3, 1, 1), 2, 8, 0),  // tall tile, partial last tile (mg >= 512)
-        (sq(12, 40, 1, 1, 0), 7, 9, 0),  // 1x1 as a GEMM, h*w odd (B read as scalars)
-        (sq(12, 128, 1, 1, 0), 3, 4, 0), // 1x1 as a GEMM on the tall tile
-        (sq(16, 40, 1, 1, 0), 6, 8, 4),  // 1x1 as a GEMM, B as vec4s, offset view
-        (sq(16, 40, 1, 1, 0), 6, 8, 1),  // 1x1 as a GEMM, unaligned offset
-        (sq(6, 40, 1, 1, 0), 6, 8, 0),   // 1x1 with cin % 4 != 0: implicit GEMM
+        (sq(12, 40, 1, 1, 0), 7, 9, 0), // 1x1 as a GEMM, h*w odd (B read as scalars)
+        (sq(16, 40, 1, 1, 0), 6, 8, 4), // 1x1 as a GEMM, B as vec4s, offset view
+        (sq(16, 40, 1, 1, 0), 6, 8, 1), // 1x1 as a GEMM, unaligned offset
+        (sq(6, 40, 1, 1, 0), 6, 8, 0),  // 1x1 with cin % 4 != 0: implicit GEMM
     ];
     for core in MatmulCore::available(gpu) {
         for (i, &(d, h, w, off)) in cases.iter().enumerate() {

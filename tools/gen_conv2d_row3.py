@@ -1,14 +1,11 @@
 #!/usr/bin/env python3
 """Writes shaders/conv2d_row3.wgsl: the subgroup conv2d kernel for kernel width 3 (stride 1, padding 1,
 dilation 1 along x), unrolled like the matmul subgroup core (see gen_matmul_subgroup.py for why).
-Edit this script, not the shader, then run `python3 tools/gen_conv2d_row3.py; ROWS=32 python3 tools/gen_conv2d_row3.py`
-(the 64-channel and the tall 128-channel tile).
+Edit this script, not the shader, then run `python3 tools/gen_conv2d_row3.py`.
 """
-import os
 import pathlib
 
-ROWS = int(os.environ.get("ROWS", "16"))  # output channels per thread (the tile is 4 * ROWS channels)
-TM = 4 * ROWS
+ROWS = 16  # output channels per thread
 SG = 8     # subgroup size (lavapipe's): one block covers 8 input channels of one kernel row
 
 acc_init = "\n".join(f"    var c{r} = vec4<f32>(0.0);" for r in range(ROWS))
@@ -26,7 +23,7 @@ stores = "\n".join(f"    store4(g, row0 + {r}u, col, c{r});" for r in range(ROWS
 
 src = f"""// conv2d, NCHW, batch 1, for a kernel 3 wide with stride 1, padding 1 and dilation 1 along x (any kernel
 // height, vertical stride/padding/dilation and groups): an implicit GEMM on 8-lane subgroups like
-// matmul_subgroup.wgsl (A = weights shared by subgroupBroadcast, {TM} x 64 tile, thread = {ROWS} output channels x
+// matmul_subgroup.wgsl (A = weights shared by subgroupBroadcast, 64 x 64 tile, thread = 16 output channels x
 // 4 pixels) that reuses input loads across the 3 horizontal taps: a thread's 4 pixels ox..ox+3 lie in one
 // row (wo = w, a multiple of 4), so for one (input channel, kernel row) it loads the aligned vec4
 // x[iy, ox..ox+3] and the two neighbours x[iy, ox-1], x[iy, ox+4] (3 loads for 12 tap values, not 12).
@@ -101,7 +98,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         @builtin(local_invocation_index) t: u32, @builtin(subgroup_invocation_id) lane: u32) {{
     let mg = p.cout / p.groups;
     let npix = p.ho * p.wo;
-    let tiles_m = (mg + {TM - 1}u) / {TM}u;
+    let tiles_m = (mg + 63u) / 64u;
     let tiles_n = (npix + 63u) / 64u;
     let tile = wid.x + nwg.x * (wid.y + nwg.y * wid.z);
     if (tile >= tiles_m * tiles_n * p.groups) {{
@@ -110,7 +107,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let tn = tile % tiles_n;
     let tm = (tile / tiles_n) % tiles_m;
     let g = tile / (tiles_n * tiles_m);
-    let row0 = tm * {TM}u + (t / 16u) * {ROWS}u;
+    let row0 = tm * 64u + (t / 16u) * 16u;
     let col = tn * 64u + (t % 16u) * 4u;
     // The pixel decomposition, once per thread (not per k).
     let oy = col / p.wo;
@@ -135,7 +132,6 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
 {stores}
 }}
 """
-name = "conv2d_row3.wgsl" if ROWS == 16 else "conv2d_row3_tall.wgsl" if ROWS == 32 else None
-out = pathlib.Path(os.environ["OUT"]) if "OUT" in os.environ else pathlib.Path(__file__).resolve().parent.parent / "shaders" / name
+out = pathlib.Path(__file__).resolve().parent.parent / "shaders" / "conv2d_row3.wgsl"
 out.write_text(src)
 print(f"wrote {out}")

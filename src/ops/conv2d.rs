@@ -6,7 +6,7 @@
 //! with stride 1 and no padding run as a plain GEMM (`ops::gemm`, B read as vec4s).
 
 use super::gemm::{gemm, ChannelAxis, GemmDesc};
-use super::matmul::{epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE, TALL_ROWS};
+use super::matmul::{epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
@@ -18,11 +18,6 @@ pub const DIRECT_SHADER: Shader =
 
 pub const ROW3_SHADER: Shader =
     Shader { name: "conv2d_row3", parts: &[ACTIVATION, EPILOGUE, include_str!("../../shaders/conv2d_row3.wgsl")] };
-/// [`ROW3_SHADER`] with 32 output channels per thread (a 128-channel tile), for layers with many channels.
-pub const ROW3_TALL_SHADER: Shader = Shader {
-    name: "conv2d_row3_tall",
-    parts: &[ACTIVATION, EPILOGUE, include_str!("../../shaders/conv2d_row3_tall.wgsl")],
-};
 
 /// Groups with fewer output channels than this use the direct kernel.
 const DIRECT_BELOW: usize = 16;
@@ -257,17 +252,14 @@ impl Conv2d {
         if subgroup && self.layout == Layout::Row3 && w % 4 == 0 && x.offset() % 4 == 0 {
             // wo = w here (kernel 3, stride 1, padding 1 along x), so a thread's 4 pixels share a row.
             let mg = d.cout / d.groups;
-            // The tall tile where it wastes no more channels than the 64-channel one (as the GEMM's).
-            let (shader, tile_rows) =
-                if mg % TALL_ROWS == 0 || mg >= 512 { (&ROW3_TALL_SHADER, TALL_ROWS) } else { (&ROW3_SHADER, 64) };
-            let tiles = mg.div_ceil(tile_rows) * (ho * wo).div_ceil(64) * d.groups;
-            let label = format!("{} {}->{} {:?} g{} {h}x{w}", shader.name, d.cin, d.cout, d.kernel, d.groups);
+            let tiles = mg.div_ceil(64) * (ho * wo).div_ceil(64) * d.groups;
+            let label = format!("conv2d_row3 {}->{} {:?} g{} {h}x{w}", d.cin, d.cout, d.kernel, d.groups);
             let grid = gpu.grid(tiles as u64)?;
             return epilogue_kernel(
                 gpu,
                 OP,
                 label,
-                shader,
+                &ROW3_SHADER,
                 vec![],
                 &params,
                 [&self.weight, x, out],

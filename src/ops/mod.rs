@@ -53,7 +53,6 @@ pub fn shaders() -> Vec<Shader> {
     v.extend(conv2d::SHADERS.all());
     v.push(conv2d::DIRECT_SHADER);
     v.push(conv2d::ROW3_SHADER);
-    v.push(conv2d::ROW3_TALL_SHADER);
     v.extend(conv_transpose2d::SHADERS.all());
     v.push(causal_conv1d::SHADER);
     v.push(dcnv3::SHADER);

@@ -8,7 +8,8 @@ use bevdilation::ops::elementwise::Act;
 use bevdilation::ops::matmul::{Epilogue, MatmulCore, ResidualAt};
 use bevdilation::reference::{conv2d::conv2d, Rng};
 use bevdilation::DType;
-use common::{assert_close, gpu};
+use bevdilation::Gpu;
+use common::{assert_close, gpu, gpu_without_subgroups};
 
 fn check(d: Conv2dDesc, h: usize, w: usize, core: Option<MatmulCore>, seed: u64) {
     let gpu = gpu();
@@ -20,13 +21,22 @@ fn check(d: Conv2dDesc, h: usize, w: usize, core: Option<MatmulCore>, seed: u64)
         Some(c) => Conv2d::new_on(gpu, d, &wt, Some(&b), c).unwrap(),
         None => Conv2d::new(gpu, d, &wt, Some(&b)).unwrap(),
     };
-    check_conv(&conv, &x, &wt, &b, h, w, 0, &format!("({core:?})"));
+    check_conv(gpu, &conv, &x, &wt, &b, h, w, 0, &format!("({core:?})"));
 }
 
 /// Runs `conv` on `x` placed `x_off` elements into its buffer and compares with the reference.
 #[allow(clippy::too_many_arguments)]
-fn check_conv(conv: &Conv2d, x: &[f32], wt: &[f32], b: &[f32], h: usize, w: usize, x_off: usize, what: &str) {
-    let gpu = gpu();
+fn check_conv(
+    gpu: &Gpu,
+    conv: &Conv2d,
+    x: &[f32],
+    wt: &[f32],
+    b: &[f32],
+    h: usize,
+    w: usize,
+    x_off: usize,
+    what: &str,
+) {
     let d = conv.desc;
     let (ho, wo) = d.out_size(h, w).unwrap();
     let mut padded = vec![7.0f32; x_off];
@@ -71,11 +81,21 @@ fn row3_and_pointwise_paths() {
             let wt = rng.vec(d.cout * d.cin / d.groups * d.kernel[0] * d.kernel[1], -1.0, 1.0);
             let b = rng.vec(d.cout, -1.0, 1.0);
             let conv = Conv2d::new_on(gpu, d, &wt, Some(&b), core).unwrap();
-            check_conv(&conv, &x, &wt, &b, h, w, off, &format!("({core:?})"));
+            check_conv(gpu, &conv, &x, &wt, &b, h, w, off, &format!("({core:?})"));
             // A weight laid out for one core run on the other.
             let other = if core == MatmulCore::Subgroup { MatmulCore::Tiled } else { MatmulCore::Subgroup };
             if MatmulCore::available(gpu).contains(&other) {
-                check_conv(&conv.with_core(other), &x, &wt, &b, h, w, off, &format!("({core:?} layout on {other:?})"));
+                check_conv(
+                    gpu,
+                    &conv.with_core(other),
+                    &x,
+                    &wt,
+                    &b,
+                    h,
+                    w,
+                    off,
+                    &format!("({core:?} layout on {other:?})"),
+                );
             }
         }
     }
@@ -104,6 +124,27 @@ fn model_geometries_on_every_core() {
         check(rect, 10, 6, Some(core), 151);
         let grouped = Conv2dDesc { groups: 2, ..Conv2dDesc::square(10, 36, 3, 1, 1) };
         check(grouped, 8, 9, Some(core), 152);
+    }
+}
+
+#[test]
+fn portable_fallback_without_subgroups() {
+    // Without subgroups every implicit-GEMM convolution (the row3 and 1x1 shapes included) runs the tiled core.
+    let gpu = gpu_without_subgroups();
+    for (i, (d, h, w)) in [
+        (Conv2dDesc::square(19, 21, 3, 1, 1), 7, 12),
+        (Conv2dDesc::square(16, 40, 1, 1, 0), 6, 8),
+        (Conv2dDesc::square(5, 70, 3, 1, 1), 1, 1),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut rng = Rng::new(700 + i as u64);
+        let x = rng.vec(d.cin * h * w, -1.0, 1.0);
+        let wt = rng.vec(d.cout * d.cin * d.kernel[0] * d.kernel[1], -1.0, 1.0);
+        let b = rng.vec(d.cout, -1.0, 1.0);
+        let conv = Conv2d::new(gpu, d, &wt, Some(&b)).unwrap();
+        check_conv(gpu, &conv, &x, &wt, &b, h, w, 0, "(no subgroups)");
     }
 }
 

@@ -17,11 +17,14 @@ fn cpu_s() -> f64 {
     (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
 }
 
+/// A named measurement: (label, FLOPs per op, run one op and wait).
+type Run = (String, f64, Box<dyn Fn()>);
+
 fn main() {
     let rounds: usize = std::env::args().nth(1).map(|s| s.parse().unwrap()).unwrap_or(3);
     let gpu: &'static Gpu = Box::leak(Box::new(Gpu::new().unwrap()));
     let shapes = [(256usize, 256usize, 3usize, 180usize, 180usize), (64, 64, 3, 112, 200), (256, 1024, 1, 112, 200)];
-    let mut runs: Vec<(String, f64, Box<dyn Fn()>)> = vec![];
+    let mut runs: Vec<Run> = vec![];
     for (cin, cout, k, h, w) in shapes {
         let mut rng = Rng::new(cin as u64);
         let d = Conv2dDesc::square(cin, cout, k, 1, k / 2);

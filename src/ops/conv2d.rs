@@ -64,7 +64,7 @@ impl Conv2dDesc {
             && self.stride == [1, 1]
             && self.padding == [0, 0]
             && self.groups == 1
-            && self.cin % 4 == 0
+            && self.cin.is_multiple_of(4)
     }
 
     fn validate(&self) -> Result<()> {
@@ -249,7 +249,7 @@ impl Conv2d {
             );
         };
         let subgroup = core == MatmulCore::Subgroup && MatmulCore::available(gpu).contains(&core);
-        if subgroup && self.layout == Layout::Row3 && w % 4 == 0 && x.offset() % 4 == 0 {
+        if subgroup && self.layout == Layout::Row3 && w.is_multiple_of(4) && x.offset().is_multiple_of(4) {
             // wo = w here (kernel 3, stride 1, padding 1 along x), so a thread's 4 pixels share a row.
             let mg = d.cout / d.groups;
             let tiles = mg.div_ceil(64) * (ho * wo).div_ceil(64) * d.groups;

@@ -79,7 +79,7 @@ impl MatmulShaders {
     /// wastes no more rows than the 64-row one (m a multiple of 128, or m >= 512 where the waste is small).
     pub fn for_rows(&self, core: MatmulCore, m: usize) -> (&Shader, usize) {
         match core {
-            MatmulCore::Subgroup if m % TALL_ROWS == 0 || m >= 512 => (&self.subgroup_tall, TALL_ROWS),
+            MatmulCore::Subgroup if m.is_multiple_of(TALL_ROWS) || m >= 512 => (&self.subgroup_tall, TALL_ROWS),
             _ => (self.get(core), 64),
         }
     }

@@ -1,5 +1,5 @@
 //! The nuScenes camera branch (6 cameras, 448x800 inputs, ResNet-50 + CustomFPN + depth net + BEV pool
-//! into 32x180x180) with random weights (scaled by 1/sqrt(fan-in) so activations stay finite) on the
+//! into 32x180x180) with random weights (`Weights::random`: fan-in scaled so activations stay O(1)) on the
 //! constructed 6-camera ring of benches/bev_pool.rs and 300k random points: milliseconds per stage
 //! (summed over the cameras) from `gpu.run_profiled`, and the whole branch as one submission.
 
@@ -8,33 +8,16 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use bevdilation::model::camera::{CameraBranch, CameraRig};
-use bevdilation::model::weights::{table, Layout};
 use bevdilation::model::{Config, Weights};
 use bevdilation::reference::{rig::nuscenes_rig, Rng};
 use bevdilation::Gpu;
-
-fn random_weights(cfg: &Config, rng: &mut Rng) -> Weights {
-    let tensors = table(cfg).into_iter().filter(|s| !s.training_only()).map(|s| {
-        let n = s.numel();
-        let fan_in = if s.shape.len() > 1 { s.shape[1..].iter().product::<usize>().max(1) } else { 1 };
-        let a = (3.0 / fan_in as f32).sqrt();
-        let data = match s.layout {
-            Layout::BnRunningVar => rng.vec(n, 0.5, 1.5),
-            Layout::BnWeight | Layout::LnWeight | Layout::RmsNormWeight => rng.vec(n, 0.8, 1.2),
-            Layout::Bias | Layout::BnBias | Layout::BnRunningMean | Layout::LnBias => rng.vec(n, -0.1, 0.1),
-            _ => rng.vec(n, -a, a),
-        };
-        (s.key, s.shape, data)
-    });
-    Weights::from_tensors(cfg, tensors).expect("random weights fit the table")
-}
 
 fn camera_bench(c: &mut Criterion) {
     let gpu = Gpu::new().expect("a GPU adapter");
     eprintln!("adapter: {gpu:?}");
     let cfg = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/bevdilation-nuscenes.json")).unwrap();
     let mut rng = Rng::new(5);
-    let weights = random_weights(&cfg, &mut rng);
+    let weights = Weights::random(&cfg, 5);
     let input_hw = cfg.camera.input_size_hw;
     let rig = CameraRig::new(&nuscenes_rig(input_hw, cfg.camera.resize_test), None).unwrap();
     let t = Instant::now();

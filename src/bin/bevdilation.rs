@@ -4,6 +4,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use bevdilation::model::detector::Detector;
+use bevdilation::model::profile::{Profile, SyntheticFrame};
 use bevdilation::model::weights::{format_table, table};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::matmul::MatmulCore;
@@ -38,6 +40,51 @@ enum Command {
         #[arg(long, default_value = "")]
         prefix: String,
     },
+    /// Profile the whole detector on a synthetic frame (a structured LiDAR sweep, random images on a
+    /// nuScenes-like camera ring): a warm-up frame, then --frames frames; prints per stage the GPU
+    /// milliseconds (timestamps inside the frame's one submission where the adapter has them), share,
+    /// FLOPs and GFLOP/s, then wall time per frame, frames/s, host<->device syncs per frame, peak GPU
+    /// memory and anything dropped for want of room.
+    Bench {
+        /// The model configuration (configs/*.json).
+        #[arg(long)]
+        config: PathBuf,
+        /// Trained weights (safetensors); without it the detector runs on deterministic random
+        /// weights (`Weights::random`, seed 0), which the output says.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Profiled frames after the warm-up frame.
+        #[arg(long, default_value_t = 3)]
+        frames: usize,
+        /// LiDAR points in the synthetic frame.
+        #[arg(long, default_value_t = 250_000)]
+        points: usize,
+    },
+}
+
+fn bench(config: &Path, weights: Option<&Path>, frames: usize, points: usize) -> Result<bool> {
+    let t = std::time::Instant::now();
+    let cfg = Config::load(config)?;
+    let w = match weights {
+        Some(path) => Weights::load(path, &cfg)?,
+        None => {
+            println!("weights: RANDOM (Weights::random seed 0; no --weights given): timings only, no meaningful boxes");
+            Weights::random(&cfg, 0)
+        }
+    };
+    let input = SyntheticFrame::new(&cfg, points, 1);
+    let gpu = Gpu::new()?;
+    let detector = Detector::new(&gpu, cfg, &w, input.rig()?, points)?;
+    println!(
+        "built {} on {} in {:.1} s ({} kernels per frame)",
+        detector.config().name,
+        gpu.info().name,
+        t.elapsed().as_secs_f64(),
+        detector.kernels().len()
+    );
+    let profile = Profile::measure(&gpu, &detector, &input.frame(), frames)?;
+    println!("{profile}");
+    Ok(true)
 }
 
 fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
@@ -115,6 +162,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Devices => devices(),
         Command::Weights { config, check, prefix } => weights(&config, check.as_deref(), &prefix),
+        Command::Bench { config, weights, frames, points } => bench(&config, weights.as_deref(), frames, points),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -1,6 +1,7 @@
 //! Prepared dispatches ([`Kernel`]), grid splitting, recording many dispatches into one command
 //! buffer, and per-dispatch GPU timing.
 
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -42,6 +43,21 @@ pub fn split_grid(n: u64, max_dim: u32) -> Result<[u32; 3]> {
     Ok([m as u32, y as u32, z as u32])
 }
 
+/// The arithmetic a kernel executes, for profiles: 2 x multiply-adds of its products (convolutions,
+/// GEMMs, sparse convolutions, deformable sampling, scans); kernels that only move, compare or
+/// normalise data are [`Flops::Uncounted`].
+#[derive(Clone, Debug, Default)]
+pub enum Flops {
+    #[default]
+    Uncounted,
+    /// A fixed count, known when the kernel is prepared.
+    Fixed(u64),
+    /// `per_row` times the u32 row count the GPU holds at element 0 of `rows` when the kernel runs
+    /// (data-dependent sizes: active sparse sites), at most `max_rows`; reading it is a host sync,
+    /// for profiles only.
+    PerRow { per_row: u64, rows: Tensor, max_rows: u64 },
+}
+
 /// A dispatch prepared once: pipeline, bind group (params uniform at binding 0, then the tensors'
 /// buffers at bindings 1..), and grid. Recording it creates nothing.
 pub struct Kernel {
@@ -49,6 +65,7 @@ pub struct Kernel {
     pipeline: Arc<wgpu::ComputePipeline>,
     bind_group: wgpu::BindGroup,
     grid: Grid,
+    flops: Flops,
 }
 
 impl std::fmt::Debug for Kernel {
@@ -60,6 +77,15 @@ impl std::fmt::Debug for Kernel {
 impl Kernel {
     pub fn grid(&self) -> &Grid {
         &self.grid
+    }
+    /// The arithmetic this kernel executes (see [`Flops`]).
+    pub fn flops(&self) -> &Flops {
+        &self.flops
+    }
+    /// Sets the kernel's [`Flops`] (launchers of arithmetic-heavy ops do).
+    pub fn with_flops(mut self, flops: Flops) -> Kernel {
+        self.flops = flops;
+        self
     }
     fn record(&self, pass: &mut wgpu::ComputePass<'_>) {
         pass.set_pipeline(&self.pipeline);
@@ -124,7 +150,7 @@ impl Gpu {
                 })
             },
         )?;
-        Ok(Kernel { label, pipeline, bind_group, grid })
+        Ok(Kernel { label, pipeline, bind_group, grid, flops: Flops::Uncounted })
     }
 
     /// Records `kernels` in order into one compute pass of one command buffer and submits it.
@@ -141,8 +167,56 @@ impl Gpu {
                     }
                 }
                 self.queue.submit([enc.finish()]);
+                self.stats.submissions.fetch_add(1, Ordering::Relaxed);
             },
         )
+    }
+
+    /// Like [`Gpu::run`] (one command buffer, one submission, the same order) with one compute pass
+    /// per segment between GPU timestamps when the adapter has them (`None` returned otherwise):
+    /// per-stage times of the real frame, read later with [`TimedRun::read`].
+    pub fn run_timed(&self, segments: &[&[&Kernel]]) -> Result<Option<TimedRun>> {
+        if !self.has_timestamps() {
+            let all: Vec<&Kernel> = segments.iter().flat_map(|s| s.iter().copied()).collect();
+            return self.run(&all).map(|_| None);
+        }
+        // A query set holds at most 4096 queries: two per segment.
+        if segments.len() > 2048 {
+            return Err(Error::Invalid(format!("{} timed segments (at most 2048)", segments.len())));
+        }
+        let n = (segments.len() as u32 * 2).max(2);
+        let queries = self.device.create_query_set(&wgpu::QuerySetDescriptor {
+            label: Some("segment timestamps"),
+            ty: wgpu::QueryType::Timestamp,
+            count: n,
+        });
+        let resolved =
+            self.zeros_with_usage(&[n as usize * 2], super::DType::U32, wgpu::BufferUsages::QUERY_RESOLVE)?;
+        self.checked(
+            || "recording timed kernels".to_string(),
+            || {
+                let mut enc = self.device.create_command_encoder(&Default::default());
+                for (i, seg) in segments.iter().enumerate() {
+                    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: None,
+                        timestamp_writes: Some(wgpu::ComputePassTimestampWrites {
+                            query_set: &queries,
+                            beginning_of_pass_write_index: Some(2 * i as u32),
+                            end_of_pass_write_index: Some(2 * i as u32 + 1),
+                        }),
+                    });
+                    for k in seg.iter().filter(|k| !k.is_empty()) {
+                        k.record(&mut pass);
+                    }
+                }
+                if !segments.is_empty() {
+                    enc.resolve_query_set(&queries, 0..segments.len() as u32 * 2, resolved.buffer(), 0);
+                }
+                self.queue.submit([enc.finish()]);
+                self.stats.submissions.fetch_add(1, Ordering::Relaxed);
+            },
+        )?;
+        Ok(Some(TimedRun { resolved, segments: segments.len() }))
     }
 
     /// Runs `kernels` once each and returns each one's GPU time: one pass per kernel between
@@ -189,6 +263,7 @@ impl Gpu {
                     }
                     enc.resolve_query_set(&queries, 0..n, resolved.buffer(), 0);
                     self.queue.submit([enc.finish()]);
+                    self.stats.submissions.fetch_add(1, Ordering::Relaxed);
                 },
             )?;
             let words: Vec<u32> = self.download(&resolved)?;
@@ -200,6 +275,22 @@ impl Gpu {
             }
         }
         Ok(out)
+    }
+}
+
+/// The timestamps of a [`Gpu::run_timed`] submission.
+pub struct TimedRun {
+    resolved: Tensor,
+    segments: usize,
+}
+
+impl TimedRun {
+    /// Each segment's GPU milliseconds (a download: a host sync, after the frame's own readback).
+    pub fn read(&self, gpu: &Gpu) -> Result<Vec<f64>> {
+        let words: Vec<u32> = gpu.download(&self.resolved)?;
+        let period = gpu.queue.get_timestamp_period() as f64;
+        let at = |j: usize| words[2 * j] as u64 | (words[2 * j + 1] as u64) << 32;
+        Ok((0..self.segments).map(|i| at(2 * i + 1).saturating_sub(at(2 * i)) as f64 * period * 1e-6).collect())
     }
 }
 

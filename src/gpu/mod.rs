@@ -7,12 +7,55 @@ mod kernel;
 mod pipeline;
 mod tensor;
 
-pub use kernel::{split_grid, Grid, Kernel, KernelTime};
+pub use kernel::{split_grid, Flops, Grid, Kernel, KernelTime, TimedRun};
 pub use pipeline::{Shader, ACTIVATION};
 pub use tensor::{DType, Element, Tensor};
 
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
 use crate::error::{Error, Result};
 use pipeline::PipelineCache;
+
+/// Counters of one [`Gpu`]: submissions, host waits and the bytes of live storage tensors.
+#[derive(Debug, Default)]
+pub(crate) struct Stats {
+    pub submissions: AtomicU64,
+    pub syncs: AtomicU64,
+    pub live_bytes: AtomicU64,
+    pub peak_bytes: AtomicU64,
+}
+
+impl Stats {
+    pub fn allocated(&self, bytes: u64) {
+        let live = self.live_bytes.fetch_add(bytes, Ordering::Relaxed) + bytes;
+        self.peak_bytes.fetch_max(live, Ordering::Relaxed);
+    }
+    pub fn freed(&self, bytes: u64) {
+        self.live_bytes.fetch_sub(bytes, Ordering::Relaxed);
+    }
+}
+
+/// A snapshot of [`Gpu::counters`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GpuCounters {
+    /// Command buffers submitted (kernel runs, downloads' copies).
+    pub submissions: u64,
+    /// Times the host waited for the device: every [`Gpu::sync`], so every download.
+    pub syncs: u64,
+    /// Bytes of the storage buffers alive now (tensors, download staging excluded).
+    pub live_bytes: u64,
+    /// The most `live_bytes` ever reached (since [`Gpu::reset_peak`]).
+    pub peak_bytes: u64,
+}
+
+impl std::ops::Sub for GpuCounters {
+    type Output = GpuCounters;
+    /// The submissions and syncs between two snapshots (the later's memory figures kept).
+    fn sub(self, earlier: GpuCounters) -> GpuCounters {
+        GpuCounters { submissions: self.submissions - earlier.submissions, syncs: self.syncs - earlier.syncs, ..self }
+    }
+}
 
 /// Environment variable that picks an adapter by (case-insensitive) substring of its name.
 pub const ADAPTER_ENV: &str = "BEVDILATION_ADAPTER";
@@ -36,6 +79,7 @@ pub struct Gpu {
     limits: wgpu::Limits,
     subgroup_size: Option<u32>,
     pipelines: PipelineCache,
+    stats: Arc<Stats>,
 }
 
 /// Features used when present; everything also runs without them.
@@ -106,7 +150,16 @@ impl Gpu {
         let subgroup_size = (features.contains(wgpu::Features::SUBGROUP)
             && info.subgroup_min_size == info.subgroup_max_size)
             .then_some(info.subgroup_min_size);
-        Ok(Gpu { device, queue, info, features, limits, subgroup_size, pipelines: PipelineCache::default() })
+        Ok(Gpu {
+            device,
+            queue,
+            info,
+            features,
+            limits,
+            subgroup_size,
+            pipelines: PipelineCache::default(),
+            stats: Arc::default(),
+        })
     }
 
     pub fn info(&self) -> &wgpu::AdapterInfo {
@@ -129,8 +182,25 @@ impl Gpu {
         self.features.contains(wgpu::Features::TIMESTAMP_QUERY)
     }
 
+    /// Submissions, host syncs and storage memory so far (see [`GpuCounters`]).
+    pub fn counters(&self) -> GpuCounters {
+        let s = &self.stats;
+        GpuCounters {
+            submissions: s.submissions.load(Ordering::Relaxed),
+            syncs: s.syncs.load(Ordering::Relaxed),
+            live_bytes: s.live_bytes.load(Ordering::Relaxed),
+            peak_bytes: s.peak_bytes.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Restarts the peak-memory watermark at the bytes alive now.
+    pub fn reset_peak(&self) {
+        self.stats.peak_bytes.store(self.stats.live_bytes.load(Ordering::Relaxed), Ordering::Relaxed);
+    }
+
     /// Blocks until all submitted work has finished.
     pub fn sync(&self) -> Result<()> {
+        self.stats.syncs.fetch_add(1, Ordering::Relaxed);
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map(|_| ())

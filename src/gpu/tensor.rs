@@ -2,8 +2,21 @@
 
 use std::sync::Arc;
 
-use super::Gpu;
+use super::{Gpu, Stats};
 use crate::error::{Error, Result};
+
+/// Counts a buffer's bytes as live in its [`Gpu`]'s stats while any tensor on it exists.
+#[derive(Debug)]
+struct Lease {
+    bytes: u64,
+    stats: Arc<Stats>,
+}
+
+impl Drop for Lease {
+    fn drop(&mut self) {
+        self.stats.freed(self.bytes);
+    }
+}
 
 /// Element type of a tensor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -50,6 +63,7 @@ pub struct Tensor {
     shape: Vec<usize>,
     dtype: DType,
     offset: usize,
+    _lease: Arc<Lease>,
 }
 
 const USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
@@ -98,7 +112,7 @@ impl Tensor {
                 self.shape
             )));
         }
-        Ok(Tensor { buffer: self.buffer.clone(), shape: shape.to_vec(), dtype: self.dtype, offset: start })
+        Ok(Tensor { shape: shape.to_vec(), offset: start, ..self.clone() })
     }
 
     /// The same elements under another shape with the same element count.
@@ -144,7 +158,9 @@ impl Gpu {
     pub(crate) fn zeros_with_usage(&self, shape: &[usize], dtype: DType, usage: wgpu::BufferUsages) -> Result<Tensor> {
         let n: usize = shape.iter().product();
         let buffer = self.alloc((n * dtype.size()) as u64, "tensor", usage | USAGE)?;
-        Ok(Tensor { buffer: Arc::new(buffer), shape: shape.to_vec(), dtype, offset: 0 })
+        self.stats.allocated(buffer.size());
+        let lease = Arc::new(Lease { bytes: buffer.size(), stats: self.stats.clone() });
+        Ok(Tensor { buffer: Arc::new(buffer), shape: shape.to_vec(), dtype, offset: 0, _lease: lease })
     }
 
     /// A new tensor holding `data` (row-major in `shape`).
@@ -203,6 +219,7 @@ impl Gpu {
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(&t.buffer, a, &staging, 0, b - a);
         self.queue.submit([enc.finish()]);
+        self.stats.submissions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
             let _ = tx.send(r);

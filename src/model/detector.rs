@@ -10,11 +10,12 @@
 //! other host sync in a frame.
 
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Tensor};
+use crate::gpu::{DType, Gpu, Kernel, Tensor, TimedRun};
 use crate::model::camera::{CameraBranch, CameraKernels, CameraRig};
 use crate::model::config::Config;
 use crate::model::head::{Head, HeadRun};
 use crate::model::params::Params;
+use crate::model::profile::Stage;
 use crate::model::sbdb::{Sbdb, SbdbCascadeRun};
 use crate::model::sparse_encoder::SparseEncoder;
 use crate::model::svdb::{Svdb, SvdbRun};
@@ -38,6 +39,15 @@ struct Named {
     name: String,
     tensor: Tensor,
     count: Option<Tensor>,
+}
+
+/// Appends `ks` to the last run when it is of `stage`, else starts a run.
+fn push_run<'a>(runs: &mut Vec<(Stage, Vec<&'a Kernel>)>, stage: Stage, ks: Vec<&'a Kernel>) {
+    match runs.last_mut() {
+        Some((last, run)) if *last == stage => run.extend(ks),
+        _ if ks.is_empty() => {}
+        _ => runs.push((stage, ks)),
+    }
 }
 
 /// The prepared detector for one config, weights and camera rig.
@@ -174,13 +184,31 @@ impl Detector {
     /// Every kernel of a frame in execution order (one submission): camera branch, voxelization,
     /// sparse encoder, SVDB, SBDB, head.
     pub fn kernels(&self) -> Vec<&Kernel> {
-        let mut ks = self.camera_run.all();
-        ks.extend(self.voxelize_run.kernels());
-        ks.extend(self.encoder.kernels());
-        ks.extend(self.svdb_run.kernels());
-        ks.extend(self.sbdb_run.kernels());
-        ks.extend(self.head_run.kernels());
-        ks
+        self.stages().into_iter().flat_map(|(_, ks)| ks).collect()
+    }
+
+    /// [`Detector::kernels`] cut into consecutive runs of one [`Stage`] each, in execution order (a
+    /// stage may recur: the camera stages alternate per camera, the head and its decoding interleave).
+    pub fn stages(&self) -> Vec<(Stage, Vec<&Kernel>)> {
+        let mut runs: Vec<(Stage, Vec<&Kernel>)> = Vec::new();
+        for st in &self.camera_run.stages {
+            let stage = match st.name.as_str() {
+                n if n == "normalize" || n.starts_with("backbone") => Stage::ImageBackbone,
+                "fpn" => Stage::Fpn,
+                _ => Stage::DepthNet,
+            };
+            push_run(&mut runs, stage, st.kernels.iter().collect());
+        }
+        push_run(&mut runs, Stage::BevPool, self.camera_run.bev.all().to_vec());
+        push_run(&mut runs, Stage::Voxelization, self.voxelize_run.kernels());
+        push_run(&mut runs, Stage::SparseEncoder, self.encoder.kernels());
+        push_run(&mut runs, Stage::Svdb, self.svdb_run.kernels());
+        push_run(&mut runs, Stage::Sbdb, self.sbdb_run.kernels());
+        for k in self.head_run.kernels() {
+            let stage = if Stage::is_decode_kernel(&k.label) { Stage::Decode } else { Stage::Head };
+            push_run(&mut runs, stage, vec![k]);
+        }
+        runs
     }
 
     /// Checks `frame` and writes it into the input buffers.
@@ -218,6 +246,33 @@ impl Detector {
         self.upload(gpu, frame)?;
         gpu.run(&self.kernels())?;
         self.head_run.read_detections(gpu)
+    }
+
+    /// [`Detector::detect`] with GPU timestamps around every run of [`Detector::stages`] inside the
+    /// one submission (when the adapter has them): the same kernels, one readback for the detections;
+    /// read the stage times afterwards with [`TimedRun::read`].
+    pub fn detect_timed(&self, gpu: &Gpu, frame: &Frame) -> Result<(Detections, Option<TimedRun>)> {
+        self.upload(gpu, frame)?;
+        let stages = self.stages();
+        let segments: Vec<&[&Kernel]> = stages.iter().map(|(_, ks)| ks.as_slice()).collect();
+        let timed = gpu.run_timed(&segments)?;
+        Ok((self.head_run.read_detections(gpu)?, timed))
+    }
+
+    /// Everything the last frame dropped for want of room, by what dropped it (all 0 in a sound
+    /// frame): voxels over `max_voxels` and their points, output sites past each strided encoder
+    /// map's capacity, SVDB voxels past its capacity. Host syncs: for reports and tests.
+    pub fn overflow(&self, gpu: &Gpu) -> Result<Vec<(String, u64)>> {
+        let v = self.voxel_stats(gpu)?;
+        let mut out = vec![
+            ("voxels over max_voxels".to_string(), v.voxels_over_capacity as u64),
+            ("points in dropped voxels".to_string(), v.points_in_dropped_voxels as u64),
+        ];
+        for (i, t) in self.encoder.dropped().iter().enumerate() {
+            out.push((format!("sites past strided map {i}'s capacity"), gpu.download::<u32>(t)?[0] as u64));
+        }
+        out.push(("SVDB voxels past capacity".to_string(), self.svdb_run.read_stats(gpu)?.over_capacity as u64));
+        Ok(out)
     }
 
     /// The last frame's voxelization counters (points outside the range, non-finite, voxels over

@@ -11,6 +11,7 @@ pub mod head;
 pub mod mamba;
 pub mod mm_dcn;
 pub mod params;
+pub mod profile;
 pub mod sbdb;
 pub mod sparse_encoder;
 pub mod svdb;

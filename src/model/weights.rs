@@ -712,6 +712,32 @@ impl Weights {
         }
     }
 
+    /// Deterministic random weights for `cfg` (every tensor of [`table`], training-only ones left
+    /// out), scaled so activations stay O(1) through the network and every branch matters:
+    /// - convolutions (2-D, 1-D, sparse) uniform with He's fan-in variance `2 / fan_in` (ReLU
+    ///   follows most), Linear layers `1 / fan_in`, ConvTranspose2d (kernel = stride: one tap per
+    ///   input channel) fan-in `in`; biases ±0.1;
+    /// - BatchNorm γ in [0.8, 1.2), β ±0.1, running mean ±0.1, running variance in [0.8, 1.25); the
+    ///   last BN of each residual branch (`bn2` of basic blocks, `bn3` of bottlenecks) γ in [0.2, 0.4),
+    ///   so deep residual stacks do not double their variance per block;
+    /// - LayerNorm/RMSNorm weight in [0.8, 1.2), bias ±0.1; layer-scale `gamma1/2` in [0.2, 0.4);
+    /// - Mamba as mamba-ssm's `Mamba.__init__`: `A_log = ln(1..=d_state)` per row, `D = 1`,
+    ///   `dt_proj.bias` the inverse softplus of a log-uniform step in [0.001, 0.1], `dt_proj.weight`
+    ///   uniform ±dt_rank^-0.5;
+    /// - the heatmap classifiers' bias -2.19 (TransFusion's prior: sigmoid ≈ 0.1).
+    pub fn random(cfg: &Config, seed: u64) -> Weights {
+        let mut rng = crate::reference::Rng::new(seed);
+        let tensors: Vec<_> = table(cfg)
+            .into_iter()
+            .filter(|s| !s.training_only())
+            .map(|s| {
+                let data = random_tensor(&mut rng, &s);
+                (s.key, s.shape, data)
+            })
+            .collect();
+        Weights::from_tensors(cfg, tensors).expect("random weights follow the table")
+    }
+
     /// What was checked and ignored while loading (no problems, by construction).
     pub fn report(&self) -> &WeightsReport {
         &self.report
@@ -773,6 +799,58 @@ impl Weights {
         let w = self.tensor(&format!("{prefix}.weight"))?;
         let b = self.tensors.contains_key(&format!("{prefix}.bias")).then(|| self.get(&format!("{prefix}.bias")));
         Ok((w, b.transpose()?))
+    }
+}
+
+/// One tensor of [`Weights::random`].
+fn random_tensor(rng: &mut crate::reference::Rng, s: &TensorSpec) -> Vec<f32> {
+    let n = s.numel();
+    let leaf = s.key.rsplit('.').next().unwrap_or("");
+    let prefix = s.key.rsplit_once('.').map_or("", |(p, _)| p);
+    let uniform_std = |rng: &mut crate::reference::Rng, std: f32| {
+        let b = std * 3f32.sqrt();
+        rng.vec(n, -b, b)
+    };
+    let fan_in = |from: usize| s.shape[from..].iter().product::<usize>().max(1) as f32;
+    match s.layout {
+        Layout::SpConv3d | Layout::Conv2d | Layout::Conv1d => uniform_std(rng, (2.0 / fan_in(1)).sqrt()),
+        Layout::ConvTranspose2d => uniform_std(rng, (2.0 / s.shape[0].max(1) as f32).sqrt()),
+        Layout::Linear if prefix.ends_with("mixer.dt_proj") => {
+            let b = 1.0 / (s.shape[1].max(1) as f32).sqrt();
+            rng.vec(n, -b, b)
+        }
+        Layout::Linear => uniform_std(rng, (1.0 / fan_in(1)).sqrt()),
+        Layout::Bias if prefix.ends_with("mixer.dt_proj") => (0..n)
+            .map(|_| {
+                let dt = rng.uniform(0.001f32.ln(), 0.1f32.ln()).exp();
+                dt + (-(-dt).exp_m1()).ln()
+            })
+            .collect(),
+        Layout::Bias if prefix.ends_with("heatmap_head.1") || prefix.ends_with("prediction_heads.0.heatmap.1") => {
+            vec![-2.19; n]
+        }
+        Layout::Bias | Layout::BnBias | Layout::LnBias | Layout::BnRunningMean => rng.vec(n, -0.1, 0.1),
+        Layout::BnRunningVar => rng.vec(n, 0.8, 1.25),
+        Layout::BnWeight => {
+            let residual_end =
+                prefix.ends_with(".bn3") || (prefix.ends_with(".bn2") && !prefix.starts_with("img_backbone"));
+            if residual_end {
+                rng.vec(n, 0.2, 0.4)
+            } else {
+                rng.vec(n, 0.8, 1.2)
+            }
+        }
+        Layout::LnWeight | Layout::RmsNormWeight => rng.vec(n, 0.8, 1.2),
+        Layout::BnNumBatchesTracked => vec![0.0; n],
+        Layout::Param => match leaf {
+            "A_log" => {
+                let d_state = s.shape.get(1).copied().unwrap_or(1).max(1);
+                (0..n).map(|i| ((i % d_state + 1) as f32).ln()).collect()
+            }
+            "D" => vec![1.0; n],
+            "gamma1" | "gamma2" => rng.vec(n, 0.2, 0.4),
+            _ => rng.vec(n, -1.0, 1.0),
+        },
     }
 }
 

@@ -5,7 +5,7 @@
 use super::matmul::{epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 use crate::reference::{conv2d as reference, Rng, Tol};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv2d", "../../shaders/conv2d.wgsl");
@@ -163,7 +163,8 @@ impl Conv2d {
         .into_iter()
         .map(|v| idx(OP, v))
         .collect::<Result<Vec<u32>>>()?;
-        match self.core {
+        let flops = Flops::Fixed(2 * (d.cout * ho * wo * (d.cin / d.groups) * d.kernel[0] * d.kernel[1]) as u64);
+        let kernel = match self.core {
             Some(core) => MatmulLaunch {
                 op: OP,
                 shaders: &SHADERS,
@@ -192,7 +193,8 @@ impl Conv2d {
                     grid,
                 )
             }
-        }
+        };
+        Ok(kernel?.with_flops(flops))
     }
 }
 

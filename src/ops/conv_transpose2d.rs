@@ -4,7 +4,7 @@
 use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Tensor};
+use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
 use crate::reference::{conv_transpose2d as reference, Rng};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv_transpose2d", "../../shaders/conv_transpose2d.wgsl");
@@ -93,6 +93,7 @@ impl ConvTranspose2d {
             params,
         }
         .kernel(gpu, &self.weight, x, out, &epi)
+        .map(|kernel| kernel.with_flops(Flops::Fixed(2 * (self.cout * s * s * h * w * self.cin) as u64)))
     }
 }
 

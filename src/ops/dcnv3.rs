@@ -18,7 +18,7 @@
 
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{dcnv3 as reference, Rng, Tol};
 
 const SRC: &str = include_str!("../../shaders/dcnv3.wgsl");
@@ -195,7 +195,12 @@ fn launch(
         n as u32,
     ];
     let label = format!("{OP}.k{}g{}cg{cg}x{lanes}e{ept}", cfg.kernel, cfg.groups);
-    gpu.kernel(label, pipeline, &params, &[v, offset, mask, out], gpu.grid(n.div_ceil(64))?)
+    // Per output value and sampling point: 4 bilinear taps weighted and summed, times the mask
+    // (5 multiply-adds).
+    let flops = 10 * (ho * wo * c * cfg.points()) as u64;
+    Ok(gpu
+        .kernel(label, pipeline, &params, &[v, offset, mask, out], gpu.grid(n.div_ceil(64))?)?
+        .with_flops(Flops::Fixed(flops)))
 }
 
 /// Bytes an ideal kernel moves: v, offsets and masks read once, out written once.

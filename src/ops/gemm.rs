@@ -3,7 +3,7 @@
 use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Tensor};
+use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
 use crate::reference::{gemm as reference, Rng, Tol};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("gemm", "../../shaders/gemm.wgsl");
@@ -90,6 +90,7 @@ pub fn gemm(gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, desc: &GemmDesc, ep
         params,
     }
     .kernel(gpu, a, b, out, epi)
+    .map(|kernel| kernel.with_flops(Flops::Fixed(2 * (gc * m * n * k) as u64)))
 }
 
 /// A Linear layer `y = x Wᵀ + bias` over rows of a channels-last `[L, in]` input. The weight is

@@ -24,7 +24,7 @@ use super::radix_sort::RadixSort;
 use super::scan::CountSource;
 use super::{run_check, Check, Count, Passes};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{sparse_conv as reference, Rng};
 
 pub const MAP_SHADER: Shader =
@@ -466,7 +466,9 @@ impl SparseConv3d {
             grid,
             &[map.neighbours(), &out_count],
         )?;
-        rows.finish(gpu, vec![k])
+        // Every tap of every output site is multiplied (empty taps read a zero row).
+        let per_row = 2 * (self.cin * self.cout * kvol) as u64;
+        rows.finish(gpu, vec![k.with_flops(Flops::PerRow { per_row, rows: out_count, max_rows: map.cap_out as u64 })])
     }
 }
 

@@ -1,0 +1,406 @@
+//! The frame profile behind `bevdilation bench` (issue 7 item 1): per stage GPU milliseconds (GPU
+//! timestamps around each stage inside the frame's one submission), share of the frame, FLOPs and
+//! achieved GFLOP/s; plus wall time per frame, frames/s, peak GPU memory and host syncs per frame.
+//! Also the synthetic inputs the bench runs on: a structured LiDAR sweep and random camera images on a
+//! nuScenes-like ring of cameras, for any config.
+//!
+//! FLOPs are 2 x multiply-adds of what the kernels execute ([`crate::gpu::Flops`]): convolutions and
+//! GEMMs over their full shapes (the SVDB's Linear layers over their capacity rows), sparse
+//! convolutions over every tap of every active output site (the device count of the frame, read after
+//! it), deformable sampling as 5 multiply-adds per output value and point. Element-wise passes,
+//! normalisations, sorting, hashing, scans and the selective scan are not counted.
+
+use std::fmt;
+use std::time::Instant;
+
+use crate::calib::{test_time_aug, CameraCalib};
+use crate::error::Result;
+use crate::gpu::{Flops, Gpu, Kernel};
+use crate::model::camera::CameraRig;
+use crate::model::config::Config;
+use crate::model::detector::{Detector, Frame};
+use crate::reference::rig::camera_to_ego;
+use crate::reference::Rng;
+
+/// A stage of the frame, in execution order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Stage {
+    /// Image normalisation, ResNet stem and stages.
+    ImageBackbone,
+    /// CustomFPN: laterals, top-down sums, output conv.
+    Fpn,
+    /// LiDAR depth maps, their input net, the depth net and the depth softmax.
+    DepthNet,
+    /// The lift-splat BEV pooling.
+    BevPool,
+    Voxelization,
+    /// `pts_middle_encoder` up to the BEV sites (maps and convolutions).
+    SparseEncoder,
+    Svdb,
+    Sbdb,
+    /// The DAL head's convolutions, query gathers, fusion and prediction layers.
+    Head,
+    /// Heatmap peak suppression, top-k proposals, box decoding, range filter and compaction.
+    Decode,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 10] = [
+        Stage::ImageBackbone,
+        Stage::Fpn,
+        Stage::DepthNet,
+        Stage::BevPool,
+        Stage::Voxelization,
+        Stage::SparseEncoder,
+        Stage::Svdb,
+        Stage::Sbdb,
+        Stage::Head,
+        Stage::Decode,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::ImageBackbone => "image backbone",
+            Stage::Fpn => "FPN",
+            Stage::DepthNet => "depth net",
+            Stage::BevPool => "BEV pool",
+            Stage::Voxelization => "voxelization",
+            Stage::SparseEncoder => "sparse encoder",
+            Stage::Svdb => "SVDB",
+            Stage::Sbdb => "SBDB",
+            Stage::Head => "head",
+            Stage::Decode => "decode",
+        }
+    }
+
+    /// Whether a head kernel (by label) belongs to [`Stage::Decode`]: the peak suppression, the
+    /// top-k selection (its sort and scans) and the box decoding and compaction.
+    pub fn is_decode_kernel(label: &str) -> bool {
+        ["local_max", "top_k", "radix_sort", "scan", "compact", "box_decode.decode", "box_decode.compact"]
+            .iter()
+            .any(|p| label.starts_with(p))
+    }
+}
+
+/// The executed FLOPs of `k` in the last frame (reads a device row count for [`Flops::PerRow`]).
+pub fn kernel_flops(gpu: &Gpu, k: &Kernel) -> Result<u64> {
+    Ok(match k.flops() {
+        Flops::Uncounted => 0,
+        Flops::Fixed(f) => *f,
+        Flops::PerRow { per_row, rows, max_rows } => {
+            let n = gpu.download::<u32>(&rows.view(0, &[1])?)?[0] as u64;
+            per_row * n.min(*max_rows)
+        }
+    })
+}
+
+/// One stage of a [`Profile`].
+#[derive(Clone, Debug)]
+pub struct StageProfile {
+    pub stage: Stage,
+    /// Kernels per frame.
+    pub kernels: usize,
+    /// GPU milliseconds per frame (mean over the frames).
+    pub gpu_ms: f64,
+    /// Share of the summed stage times.
+    pub share: f64,
+    /// FLOPs per frame (see the module notes).
+    pub flops: u64,
+}
+
+impl StageProfile {
+    /// Achieved GFLOP/s (0 for a stage without counted FLOPs or time).
+    pub fn gflops(&self) -> f64 {
+        if self.gpu_ms > 0.0 {
+            self.flops as f64 / (self.gpu_ms * 1e6)
+        } else {
+            0.0
+        }
+    }
+}
+
+/// What `bevdilation bench` prints.
+#[derive(Clone, Debug)]
+pub struct Profile {
+    pub adapter: String,
+    pub config: String,
+    /// Stage times from GPU timestamps inside the frame's submission; false: from the host clock
+    /// around each stage submitted alone after the frame (the adapter lacks TIMESTAMP_QUERY).
+    pub timestamps: bool,
+    pub frames: usize,
+    pub points: usize,
+    /// Every [`Stage::ALL`] in order.
+    pub stages: Vec<StageProfile>,
+    /// Wall milliseconds per frame: upload, the one submission, the detections' readback.
+    pub wall_ms: f64,
+    /// Submissions and host syncs per frame (the timestamp readback of a profiled frame excluded).
+    pub submissions_per_frame: f64,
+    pub syncs_per_frame: f64,
+    /// The most bytes of storage tensors alive at once since the GPU was opened (building included).
+    pub peak_bytes: u64,
+    /// Storage bytes alive after the frames (weights, activations, maps).
+    pub live_bytes: u64,
+    /// Detections of the last frame.
+    pub detections: usize,
+    /// What the last frame dropped for want of room ([`Detector::overflow`]).
+    pub overflow: Vec<(String, u64)>,
+}
+
+impl Profile {
+    /// Runs a warm-up frame, then `frames` profiled frames of `frame` on `detector`.
+    pub fn measure(gpu: &Gpu, detector: &Detector, frame: &Frame, frames: usize) -> Result<Profile> {
+        let frames = frames.max(1);
+        detector.detect(gpu, frame)?;
+        let stages = detector.stages();
+        let mut ms = vec![0.0f64; Stage::ALL.len()];
+        let (mut wall, mut syncs, mut submissions, mut detections) = (0.0, 0, 0, 0);
+        let mut timestamps = gpu.has_timestamps();
+        for _ in 0..frames {
+            let before = gpu.counters();
+            let t = Instant::now();
+            let (det, timed) = detector.detect_timed(gpu, frame)?;
+            wall += t.elapsed().as_secs_f64() * 1e3;
+            let c = gpu.counters() - before;
+            (syncs, submissions, detections) = (syncs + c.syncs, submissions + c.submissions, det.scores.len());
+            match timed {
+                Some(timed) => {
+                    for ((stage, _), t) in stages.iter().zip(timed.read(gpu)?) {
+                        ms[*stage as usize] += t;
+                    }
+                }
+                None => {
+                    timestamps = false;
+                    gpu.sync()?;
+                    for (stage, ks) in &stages {
+                        let t = Instant::now();
+                        gpu.run(ks)?;
+                        gpu.sync()?;
+                        ms[*stage as usize] += t.elapsed().as_secs_f64() * 1e3;
+                    }
+                }
+            }
+        }
+        let n = frames as f64;
+        let total: f64 = ms.iter().sum::<f64>() / n;
+        let mut out = Vec::new();
+        for stage in Stage::ALL {
+            let (mut kernels, mut flops) = (0, 0);
+            for (_, ks) in stages.iter().filter(|(s, _)| *s == stage) {
+                kernels += ks.len();
+                for k in ks {
+                    flops += kernel_flops(gpu, k)?;
+                }
+            }
+            let gpu_ms = ms[stage as usize] / n;
+            let share = if total > 0.0 { gpu_ms / total } else { 0.0 };
+            out.push(StageProfile { stage, kernels, gpu_ms, share, flops });
+        }
+        let c = gpu.counters();
+        Ok(Profile {
+            adapter: format!("{} ({:?})", gpu.info().name, gpu.info().backend),
+            config: detector.config().name.clone(),
+            timestamps,
+            frames,
+            points: frame.points.len() / detector.config().lidar.point_features.max(1),
+            stages: out,
+            wall_ms: wall / n,
+            submissions_per_frame: submissions as f64 / n,
+            syncs_per_frame: syncs as f64 / n,
+            peak_bytes: c.peak_bytes,
+            live_bytes: c.live_bytes,
+            detections,
+            overflow: detector.overflow(gpu)?,
+        })
+    }
+
+    /// Summed stage GPU milliseconds per frame.
+    pub fn gpu_ms(&self) -> f64 {
+        self.stages.iter().map(|s| s.gpu_ms).sum()
+    }
+    pub fn flops(&self) -> u64 {
+        self.stages.iter().map(|s| s.flops).sum()
+    }
+    pub fn fps(&self) -> f64 {
+        1e3 / self.wall_ms
+    }
+}
+
+impl fmt::Display for Profile {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{} on {}, {} points, {} frame(s) after a warm-up",
+            self.config, self.adapter, self.points, self.frames
+        )?;
+        let clock = if self.timestamps { "GPU timestamps" } else { "host clock per stage (no TIMESTAMP_QUERY)" };
+        writeln!(f, "stage times: {clock}")?;
+        writeln!(
+            f,
+            "{:<16} {:>8} {:>11} {:>7} {:>12} {:>9}",
+            "stage", "kernels", "GPU ms", "share", "GFLOP", "GFLOP/s"
+        )?;
+        for s in &self.stages {
+            writeln!(
+                f,
+                "{:<16} {:>8} {:>11.2} {:>6.1}% {:>12.3} {:>9.2}",
+                s.stage.name(),
+                s.kernels,
+                s.gpu_ms,
+                100.0 * s.share,
+                s.flops as f64 * 1e-9,
+                s.gflops()
+            )?;
+        }
+        let total = self.gpu_ms();
+        let gflops = if total > 0.0 { self.flops() as f64 / (total * 1e6) } else { 0.0 };
+        let kernels: usize = self.stages.iter().map(|s| s.kernels).sum();
+        writeln!(
+            f,
+            "{:<16} {:>8} {:>11.2} {:>6.1}% {:>12.3} {:>9.2}",
+            "total",
+            kernels,
+            total,
+            100.0,
+            self.flops() as f64 * 1e-9,
+            gflops
+        )?;
+        writeln!(f, "wall time per frame: {:.1} ms ({:.3} frames/s)", self.wall_ms, self.fps())?;
+        writeln!(
+            f,
+            "host<->device per frame: {} submission(s), {} sync(s)",
+            self.submissions_per_frame, self.syncs_per_frame
+        )?;
+        writeln!(
+            f,
+            "GPU memory (storage tensors): peak {:.1} MiB, live after the frames {:.1} MiB",
+            self.peak_bytes as f64 / (1 << 20) as f64,
+            self.live_bytes as f64 / (1 << 20) as f64
+        )?;
+        writeln!(f, "detections kept: {}", self.detections)?;
+        let dropped: Vec<String> =
+            self.overflow.iter().filter(|(_, n)| *n > 0).map(|(what, n)| format!("{what}: {n}")).collect();
+        if dropped.is_empty() {
+            write!(f, "overflow: none (nothing dropped for want of room)")
+        } else {
+            write!(f, "OVERFLOW: {}", dropped.join(", "))
+        }
+    }
+}
+
+/// Yaw (degrees, ego x forward, y left) of the nuScenes cameras by name; others spread evenly.
+fn camera_yaw(name: &str, i: usize, n: usize) -> f64 {
+    match name {
+        "CAM_FRONT" => 0.0,
+        "CAM_FRONT_LEFT" => 55.0,
+        "CAM_FRONT_RIGHT" => -55.0,
+        "CAM_BACK_LEFT" => 110.0,
+        "CAM_BACK_RIGHT" => -110.0,
+        "CAM_BACK" => 180.0,
+        _ => 360.0 * i as f64 / n.max(1) as f64,
+    }
+}
+
+/// A nuScenes-like rig for `cfg`: each of `camera.names` looking out around the car at its nuScenes
+/// heading, mounted 1.6 m up near the car's outline, focal length 0.79 x the source width (nuScenes'
+/// 1260 px at 1600), the config's test-time resize and crop.
+pub fn synthetic_cameras(cfg: &Config) -> Vec<CameraCalib> {
+    let cam = &cfg.camera;
+    let [hs, ws] = cam.src_size_hw;
+    let (post_rot, post_tran) = test_time_aug(cam.src_size_hw, cam.input_size_hw, cam.resize_test);
+    let n = cam.names.len();
+    let f = 0.7875 * ws as f64;
+    cam.names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let yaw = camera_yaw(name, i, n).to_radians();
+            let t = [1.0 * yaw.cos() + 0.5, 0.8 * yaw.sin(), 1.6];
+            CameraCalib {
+                intrinsics: [[f, 0.0, ws as f64 / 2.0], [0.0, f, hs as f64 / 2.0], [0.0, 0.0, 1.0]],
+                sensor2ego: camera_to_ego(yaw, 0.0, 0.0, t),
+                post_rot,
+                post_tran,
+            }
+        })
+        .collect()
+}
+
+/// A synthetic frame for a config: points and warped images (see [`SyntheticFrame::new`]).
+#[derive(Clone, Debug)]
+pub struct SyntheticFrame {
+    pub points: Vec<f32>,
+    pub images: Vec<f32>,
+    pub image_shape: [usize; 4],
+    pub cameras: Vec<CameraCalib>,
+}
+
+impl SyntheticFrame {
+    /// `n` points in `cfg`'s point range, as a spinning LiDAR 1.8 m up would see a street: 60 % on
+    /// 32 beams hitting the ground (z = 0) or, for the upper beams, walls 60-95 % of the range away,
+    /// 25 % on the faces of 60 car- to truck-sized boxes, 15 % uniform in the range (vegetation,
+    /// noise); features x, y, z, intensity 0..255, time lag 0..0.5 s (extra features uniform 0..1).
+    /// Images uniform in 0..255 at the network input size, one per camera of [`synthetic_cameras`].
+    pub fn new(cfg: &Config, n: usize, seed: u64) -> SyntheticFrame {
+        let mut rng = Rng::new(seed);
+        let r = cfg.lidar.point_cloud_range.map(|v| v as f32);
+        let f = cfg.lidar.point_features;
+        let (lo, hi) = ([r[0], r[1], r[2]], [r[3], r[4], r[5]]);
+        let reach = hi[0].abs().min(hi[1].abs()).min(lo[0].abs()).min(lo[1].abs());
+        let clamp = |v: f32, a: usize| v.clamp(lo[a], hi[a] - 1e-3);
+        let boxes: Vec<[f32; 6]> = (0..60)
+            .map(|_| {
+                let (d, a) = (rng.uniform(3.0, 0.9 * reach), rng.uniform(-std::f32::consts::PI, std::f32::consts::PI));
+                [d * a.cos(), d * a.sin(), rng.uniform(1.6, 3.0), rng.uniform(4.0, 10.0), rng.uniform(1.5, 3.5), a]
+            })
+            .collect();
+        let mut points = Vec::with_capacity(n * f);
+        for i in 0..n {
+            let u = i as f32 / n.max(1) as f32;
+            let xyz = if u < 0.6 {
+                let beam = rng.below(32) as f32;
+                let elev = (-30.0 + 40.0 * beam / 31.0f32).to_radians();
+                let az = rng.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+                let ground = if elev < -0.01 { 1.8 / (-elev).tan() } else { f32::INFINITY };
+                let wall = rng.uniform(0.6, 0.95) * reach;
+                let d = ground.min(wall);
+                let z = if d == ground { rng.uniform(-0.05, 0.05) } else { 1.8 + d * elev.tan() };
+                [d * az.cos(), d * az.sin(), z]
+            } else if u < 0.85 {
+                let [cx, cy, h, l, w, yaw] = boxes[rng.below(boxes.len() as u64) as usize];
+                let (s, t) = (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5));
+                let (bx, by) = match rng.below(4) {
+                    0 => (0.5 * l, t * w),
+                    1 => (-0.5 * l, t * w),
+                    2 => (s * l, 0.5 * w),
+                    _ => (s * l, -0.5 * w),
+                };
+                let (c, sn) = (yaw.cos(), yaw.sin());
+                [cx + c * bx - sn * by, cy + sn * bx + c * by, rng.uniform(0.0, h)]
+            } else {
+                [rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1]), rng.uniform(lo[2], hi[2])]
+            };
+            points.extend([clamp(xyz[0], 0), clamp(xyz[1], 1), clamp(xyz[2], 2)]);
+            for k in 3..f {
+                points.push(match k {
+                    3 => rng.uniform(0.0, 255.0).floor(),
+                    4 => rng.uniform(0.0, 0.5),
+                    _ => rng.uniform(0.0, 1.0),
+                });
+            }
+        }
+        let [h, w] = cfg.camera.input_size_hw;
+        let cameras = synthetic_cameras(cfg);
+        let image_shape = [cameras.len(), 3, h, w];
+        let images = rng.vec(image_shape.iter().product(), 0.0, 255.0);
+        SyntheticFrame { points, images, image_shape, cameras }
+    }
+
+    pub fn frame(&self) -> Frame<'_> {
+        Frame { points: &self.points, images: &self.images, image_shape: self.image_shape }
+    }
+
+    /// The frame's [`CameraRig`] (no ego motion).
+    pub fn rig(&self) -> Result<CameraRig> {
+        CameraRig::new(&self.cameras, None)
+    }
+}

@@ -98,7 +98,17 @@ impl Detector {
         };
 
         let svdb = Svdb::load(gpu, weights, &cfg)?;
-        let svdb_run = svdb.prepare(gpu, &bev.coords, &bev.features, Count::Device(&bev.count), &camera.bev)?;
+        // The encoder's BEV sites are distinct cells of its [1, Y, X] grid: with the cells the
+        // dilation adds, at most Y * X voxels.
+        let cells = bev.shape.iter().product::<usize>();
+        let svdb_run = svdb.prepare_with_capacity(
+            gpu,
+            &bev.coords,
+            &bev.features,
+            Count::Device(&bev.count),
+            &camera.bev,
+            cells.max(bev.coords.shape()[0]),
+        )?;
         let sbdb = Sbdb::load(gpu, weights, &cfg)?;
         let last = sbdb.layers.last().expect("Sbdb::load rejects zero layers");
         let bev_shape = svdb_run.bev.shape();

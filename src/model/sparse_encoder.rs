@@ -39,11 +39,31 @@ pub struct SparseEncoder {
     outputs: Vec<(String, SparseTensor)>,
 }
 
-/// The rows a strided map may keep: every output possible, within the largest storage binding.
+/// The rows a strided map may keep: every output its inputs can reach (an input site feeds at most
+/// `ceil(k / s)` outputs per axis), at most the grid, within the largest storage binding (the sites
+/// past it are counted in [`SparseEncoder::dropped`]).
 fn strided_cap(gpu: &Gpu, desc: &SparseConvDesc, cap_in: usize, out_shape: [usize; 3], channels: usize) -> usize {
     let reach: usize = (0..3).map(|a| desc.kernel[a].div_ceil(desc.stride[a])).product();
     let limit = gpu.limits().max_storage_buffer_binding_size as usize / (4 * desc.kvol().max(channels));
     (cap_in * reach).min(out_shape.iter().product()).min(limit).max(1)
+}
+
+/// Three feature buffers the residual blocks of every stage share (each as large as the largest
+/// stage needs): `conv1` writes the first, `conv2` (+ the block input) alternates between the other
+/// two, so a stage of any depth holds three buffers instead of two per block.
+struct BlockScratch {
+    buffers: [Tensor; 3],
+}
+
+impl BlockScratch {
+    fn new(gpu: &Gpu, elems: usize) -> Result<BlockScratch> {
+        let t = || gpu.zeros(&[elems.max(1)], DType::F32);
+        Ok(BlockScratch { buffers: [t()?, t()?, t()?] })
+    }
+    /// Buffer `i` as `[rows, channels]`.
+    fn view(&self, i: usize, rows: usize, channels: usize) -> Result<Tensor> {
+        self.buffers[i].view(0, &[rows, channels])
+    }
 }
 
 impl SparseEncoder {
@@ -86,17 +106,40 @@ impl SparseEncoder {
         x.features = enc.conv(gpu, weights, &format!("{p}.conv_input"), subm, &x, None)?;
         enc.outputs.push(("conv_input".into(), x.clone()));
 
+        // The largest rows x channels of a stage with blocks (the capacities `strided` will give).
+        let scratch_elems = {
+            let mut shape = d.sparse_shape;
+            let mut rows = cap;
+            let mut most = 0usize;
+            for st in &d.encoder {
+                if st.basic_blocks > 0 {
+                    most = most.max(rows * st.channels);
+                }
+                if let Some(down) = &st.down {
+                    let desc = SparseConvDesc::strided([3; 3], [2; 3], down.padding_zyx);
+                    let out_shape = desc.out_shape(shape)?;
+                    rows = strided_cap(gpu, &desc, rows, out_shape, down.channels);
+                    shape = out_shape;
+                }
+            }
+            most
+        };
+        let scratch = BlockScratch::new(gpu, scratch_elems)?;
+
         for (i, st) in d.encoder.iter().enumerate() {
             let sp = format!("{p}.encoder_layers.encoder_layer{}", i + 1);
             if i > 0 {
                 let map = NeighbourMap::new(gpu, subm, &x.coords, Count::Device(&x.count), x.shape, None)?;
                 enc.maps.push(map);
             }
+            let rows = x.coords.shape()[0];
             for j in 0..st.basic_blocks {
                 let b = format!("{sp}.{j}");
-                let y = enc.conv_bn(gpu, weights, &format!("{b}.conv1"), &format!("{b}.bn1"), subm, &x, None)?;
+                let y = scratch.view(0, rows, st.channels)?;
+                enc.conv_bn_into(gpu, weights, &format!("{b}.conv1"), &format!("{b}.bn1"), subm, &x, None, &y)?;
                 let mid = SparseTensor { features: y, ..x.clone() };
-                let z = enc.conv_bn(gpu, weights, &format!("{b}.conv2"), &format!("{b}.bn2"), subm, &mid, Some(&x))?;
+                let z = scratch.view(1 + j % 2, rows, st.channels)?;
+                enc.conv_bn_into(gpu, weights, &format!("{b}.conv2"), &format!("{b}.bn2"), subm, &mid, Some(&x), &z)?;
                 x.features = z;
             }
             if let Some(down) = &st.down {
@@ -159,20 +202,39 @@ impl SparseEncoder {
         x: &SparseTensor,
         residual: Option<&SparseTensor>,
     ) -> Result<Tensor> {
+        let cout = weights.tensor(&format!("{conv}.weight"))?.0[0];
+        let map = self.maps.last().expect("a map precedes every layer");
+        let out = gpu.zeros(&[map.cap_out(), cout], DType::F32)?;
+        self.conv_bn_into(gpu, weights, conv, bn, desc, x, residual, &out)?;
+        Ok(out)
+    }
+
+    /// [`SparseEncoder::conv_bn`] writing into `out` (`[cap_out, cout]`).
+    #[allow(clippy::too_many_arguments)]
+    fn conv_bn_into(
+        &mut self,
+        gpu: &Gpu,
+        weights: &dyn Params,
+        conv: &str,
+        bn: &str,
+        desc: SparseConvDesc,
+        x: &SparseTensor,
+        residual: Option<&SparseTensor>,
+        out: &Tensor,
+    ) -> Result<()> {
         let key = format!("{conv}.weight");
         let (shape, w) = weights.tensor(&key)?;
         let (cout, cin) = (shape[0], shape[shape.len() - 1]);
         let bn = params::batch_norm(weights, bn, cout, BN_EPS)?;
         let layer = SparseConv3d::new(gpu, desc, cin, cout, w, None, Some(&bn))?;
         let map = self.maps.last().expect("a map precedes every layer");
-        let out = gpu.zeros(&[map.cap_out(), cout], DType::F32)?;
         let mut epi = Epilogue::act(Act::Relu);
         if let Some(r) = residual {
             epi = epi.with_residual(&r.features, ResidualAt::BeforeAct);
         }
-        self.passes.push(layer.kernels(gpu, map, &x.features, &out, &epi)?);
+        self.passes.push(layer.kernels(gpu, map, &x.features, out, &epi)?);
         self._layers.push(layer);
-        Ok(out)
+        Ok(())
     }
 
     /// Every kernel in order: maps and layers interleaved (one submission).

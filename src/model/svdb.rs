@@ -240,6 +240,7 @@ impl Svdb {
     /// `features [cap_e, C]`, the first `count`) and the camera BEV `img_bev [Ci, Y, X]`. Every count
     /// after the dilation stays on the GPU: the rows past it run along (at most `Y * X` of them) and
     /// are ignored, which leaves the valid rows exact (see [`branch_keys`] for the Mamba branches).
+    /// Room for `cap_e + Y * X` voxels: every input voxel and every cell added.
     pub fn prepare(
         &self,
         gpu: &Gpu,
@@ -247,6 +248,24 @@ impl Svdb {
         features: &Tensor,
         count: Count,
         img_bev: &Tensor,
+    ) -> Result<SvdbRun> {
+        let [ny, nx] = self.hw;
+        let cap = coords.shape().first().copied().unwrap_or(0) + ny * nx;
+        self.prepare_with_capacity(gpu, coords, features, count, img_bev, cap)
+    }
+
+    /// [`Svdb::prepare`] with room for `cap` voxels after the dilation (at least `cap_e`). When every
+    /// input voxel lies on the BEV plane (the encoder's `[1, Y, X]` output), the dilation only adds
+    /// cells without a voxel, so `Y * X` rows always suffice; voxels past `cap` are counted in
+    /// [`DilateStats::over_capacity`].
+    pub fn prepare_with_capacity(
+        &self,
+        gpu: &Gpu,
+        coords: &Tensor,
+        features: &Tensor,
+        count: Count,
+        img_bev: &Tensor,
+        cap: usize,
     ) -> Result<SvdbRun> {
         let (c, ci, [ny, nx]) = (self.channels, self.img_channels, self.hw);
         let cap_e = coords.shape().first().copied().unwrap_or(0);
@@ -259,7 +278,9 @@ impl Svdb {
         if img_bev.shape() != [ci, ny, nx] {
             return shape_err(OP, format!("img_bev {:?}, expected [{ci}, {ny}, {nx}]", img_bev.shape()));
         }
-        let cap = cap_e + ny * nx;
+        if cap < cap_e.max(1) {
+            return shape_err(OP, format!("capacity {cap} below the {cap_e} input voxels"));
+        }
         let zeros = |shape: &[usize]| gpu.zeros(shape, DType::F32);
         let mut passes: Vec<Passes> = Vec::new();
         let mut keep = Vec::new();

@@ -24,7 +24,9 @@ fn write_safetensors(cfg: &Config, w: &Weights, path: &std::path::Path) {
     let views: Vec<(String, safetensors::tensor::TensorView)> = specs
         .iter()
         .zip(&bytes)
-        .map(|(s, b)| (s.key.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.shape.clone(), b).unwrap()))
+        .map(|(s, b)| {
+            (s.key.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.shape.clone(), b).unwrap())
+        })
         .collect();
     safetensors::serialize_to_file(views, None, path).unwrap();
 }
@@ -93,7 +95,7 @@ fn tiny_profile_has_every_stage_one_sync_and_counted_flops() {
     let staged: Vec<&str> = detector.stages().iter().flat_map(|(_, ks)| ks.iter().map(|k| k.label.as_str())).collect();
     assert_eq!(flat, staged, "the stages cover the frame's kernels in order");
 
-    let p = Profile::measure(gpu, &detector, &input.frame(), 1).unwrap();
+    let p = Profile::measure(gpu, &detector, &input.frame(), 1, 1).unwrap();
     eprintln!("{p}");
     assert_eq!(p.stages.iter().map(|s| s.stage).collect::<Vec<_>>(), Stage::ALL.to_vec());
     for s in &p.stages {

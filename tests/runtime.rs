@@ -48,3 +48,29 @@ fn tensor_windows_and_transfers_are_checked() {
         other => panic!("expected a limit error, got {other:?}"),
     }
 }
+
+#[test]
+fn counters_track_live_memory_submissions_and_syncs() {
+    // Its own device: other tests of this binary allocate concurrently on the shared one.
+    let gpu = Gpu::new().unwrap();
+    let before = gpu.counters();
+    let t = gpu.zeros(&[1000], DType::F32).unwrap();
+    let view = t.view(10, &[20]).unwrap();
+    let c = gpu.counters();
+    assert_eq!(c.live_bytes - before.live_bytes, 4000, "a tensor's buffer is live");
+    assert!(c.peak_bytes >= c.live_bytes);
+    drop(t);
+    assert_eq!(gpu.counters().live_bytes - before.live_bytes, 4000, "a view keeps the buffer alive");
+    drop(view);
+    assert_eq!(gpu.counters().live_bytes, before.live_bytes, "freed with its last view");
+    assert!(gpu.counters().peak_bytes >= before.live_bytes + 4000, "the peak remembers");
+
+    let x = gpu.upload(&[1.0f32, -2.0, 3.0, -4.0], &[4]).unwrap();
+    let y = gpu.zeros(&[4], DType::F32).unwrap();
+    let k = map(&gpu, Act::Relu, &x, &y).unwrap();
+    let start = gpu.counters();
+    gpu.run(&[&k, &k]).unwrap();
+    let _ = gpu.download::<f32>(&y).unwrap();
+    let d = gpu.counters() - start;
+    assert_eq!((d.submissions, d.syncs), (2, 1), "one run, one download (its copy and its wait)");
+}

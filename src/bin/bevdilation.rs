@@ -53,16 +53,19 @@ enum Command {
         /// weights (`Weights::random`, seed 0), which the output says.
         #[arg(long)]
         weights: Option<PathBuf>,
-        /// Profiled frames after the warm-up frame.
+        /// Profiled frames after the warm-up frames.
         #[arg(long, default_value_t = 3)]
         frames: usize,
+        /// Unprofiled frames run first (lazy driver work, caches); 0 profiles the very first frame.
+        #[arg(long, default_value_t = 1)]
+        warmup: usize,
         /// LiDAR points in the synthetic frame.
         #[arg(long, default_value_t = 250_000)]
         points: usize,
     },
 }
 
-fn bench(config: &Path, weights: Option<&Path>, frames: usize, points: usize) -> Result<bool> {
+fn bench(config: &Path, weights: Option<&Path>, frames: usize, warmup: usize, points: usize) -> Result<bool> {
     let t = std::time::Instant::now();
     let cfg = Config::load(config)?;
     let w = match weights {
@@ -82,7 +85,7 @@ fn bench(config: &Path, weights: Option<&Path>, frames: usize, points: usize) ->
         t.elapsed().as_secs_f64(),
         detector.kernels().len()
     );
-    let profile = Profile::measure(&gpu, &detector, &input.frame(), frames)?;
+    let profile = Profile::measure(&gpu, &detector, &input.frame(), warmup, frames)?;
     println!("{profile}");
     Ok(true)
 }
@@ -162,7 +165,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Devices => devices(),
         Command::Weights { config, check, prefix } => weights(&config, check.as_deref(), &prefix),
-        Command::Bench { config, weights, frames, points } => bench(&config, weights.as_deref(), frames, points),
+        Command::Bench { config, weights, frames, warmup, points } => {
+            bench(&config, weights.as_deref(), frames, warmup, points)
+        }
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -128,9 +128,6 @@ impl Gpu {
     fn alloc(&self, bytes: u64, label: &str, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
         let max = self.limits().max_storage_buffer_binding_size as u64;
         if bytes > max {
-            if std::env::var("BEVDILATION_TRACE_LIMIT").is_ok() {
-                eprintln!("{}", std::backtrace::Backtrace::force_capture());
-            }
             return Err(Error::Limit {
                 op: "tensor allocation",
                 msg: format!("{label}: {bytes} bytes"),

@@ -127,6 +127,7 @@ pub struct Profile {
     /// Stage times from GPU timestamps inside the frame's submission; false: from the host clock
     /// around each stage submitted alone after the frame (the adapter lacks TIMESTAMP_QUERY).
     pub timestamps: bool,
+    pub warmup: usize,
     pub frames: usize,
     pub points: usize,
     /// Every [`Stage::ALL`] in order.
@@ -147,10 +148,12 @@ pub struct Profile {
 }
 
 impl Profile {
-    /// Runs a warm-up frame, then `frames` profiled frames of `frame` on `detector`.
-    pub fn measure(gpu: &Gpu, detector: &Detector, frame: &Frame, frames: usize) -> Result<Profile> {
+    /// Runs `warmup` unprofiled frames, then `frames` (at least 1) profiled frames of `frame`.
+    pub fn measure(gpu: &Gpu, detector: &Detector, frame: &Frame, warmup: usize, frames: usize) -> Result<Profile> {
         let frames = frames.max(1);
-        detector.detect(gpu, frame)?;
+        for _ in 0..warmup {
+            detector.detect(gpu, frame)?;
+        }
         let stages = detector.stages();
         let mut ms = vec![0.0f64; Stage::ALL.len()];
         let (mut wall, mut syncs, mut submissions, mut detections) = (0.0, 0, 0, 0);
@@ -200,6 +203,7 @@ impl Profile {
             adapter: format!("{} ({:?})", gpu.info().name, gpu.info().backend),
             config: detector.config().name.clone(),
             timestamps,
+            warmup,
             frames,
             points: frame.points.len() / detector.config().lidar.point_features.max(1),
             stages: out,
@@ -229,8 +233,8 @@ impl fmt::Display for Profile {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "{} on {}, {} points, {} frame(s) after a warm-up",
-            self.config, self.adapter, self.points, self.frames
+            "{} on {}, {} points, {} profiled frame(s) after {} warm-up frame(s)",
+            self.config, self.adapter, self.points, self.frames, self.warmup
         )?;
         let clock = if self.timestamps { "GPU timestamps" } else { "host clock per stage (no TIMESTAMP_QUERY)" };
         writeln!(f, "stage times: {clock}")?;

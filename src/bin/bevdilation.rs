@@ -10,6 +10,7 @@ use bevdilation::detections::DetectionsFile;
 use bevdilation::eval::{evaluate_files, DetectionConfig};
 use bevdilation::frame::FrameData;
 use bevdilation::model::detector::Detector;
+use bevdilation::model::profile::{Profile, SyntheticFrame};
 use bevdilation::model::weights::{format_table, table};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::matmul::MatmulCore;
@@ -29,6 +30,18 @@ enum Command {
     /// List the GPU adapters, open the preferred one (BEVDILATION_ADAPTER=<name substring> picks
     /// another) and run every operator once against its CPU reference, printing pass/fail and GPU time.
     Devices,
+    /// The embedded default: a built-in synthetic scene (LiDAR sweeps and camera images ray-cast from
+    /// boxes on a ground plane) run through the tiny config on the GPU. Writes OUT/detections.json,
+    /// OUT/bev.png (ground truth dashed beside the detections) and the scene as a frame directory
+    /// OUT/frame (for `bevdilation detect`). Until trained weights exist its weights are RANDOM.
+    Demo {
+        /// The folder to write into (created if needed).
+        #[arg(long, default_value = "demo-out")]
+        out: PathBuf,
+        /// Seed of the synthetic scene.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Print the table of every weight tensor the model reads for a config (key, shape, dtype,
     /// layout), or check a safetensors file against it (--check): lists what is missing,
     /// unexpected, misshaped, of an unsupported dtype or truncated; exits non-zero on any problem.
@@ -131,6 +144,29 @@ enum Command {
         /// LiDAR azimuth steps per revolution.
         #[arg(long, default_value_t = 1080)]
         azimuth_steps: usize,
+    },
+    /// Profile the whole detector on a synthetic frame (a structured LiDAR sweep, random images on a
+    /// nuScenes-like camera ring): a warm-up frame, then --frames frames; prints per stage the GPU
+    /// milliseconds (timestamps inside the frame's one submission where the adapter has them), share,
+    /// FLOPs and GFLOP/s, then wall time per frame, frames/s, host<->device syncs per frame, peak GPU
+    /// memory and anything dropped for want of room.
+    Bench {
+        /// The model configuration (configs/*.json).
+        #[arg(long)]
+        config: PathBuf,
+        /// Trained weights (safetensors); without it the detector runs on deterministic random
+        /// weights (`Weights::random`, seed 0), which the output says.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Profiled frames after the warm-up frames.
+        #[arg(long, default_value_t = 3)]
+        frames: usize,
+        /// Unprofiled frames run first (lazy driver work, caches); 0 profiles the very first frame.
+        #[arg(long, default_value_t = 1)]
+        warmup: usize,
+        /// LiDAR points in the synthetic frame.
+        #[arg(long, default_value_t = 250_000)]
+        points: usize,
     },
 }
 
@@ -382,6 +418,31 @@ fn synth(config: &Path, out: &Path, frames: usize, seed: u64, sweeps: usize, azi
     Ok(true)
 }
 
+fn bench(config: &Path, weights: Option<&Path>, frames: usize, warmup: usize, points: usize) -> Result<bool> {
+    let t = std::time::Instant::now();
+    let cfg = Config::load(config)?;
+    let w = match weights {
+        Some(path) => Weights::load(path, &cfg)?,
+        None => {
+            println!("weights: RANDOM (Weights::random seed 0; no --weights given): timings only, no meaningful boxes");
+            Weights::random(&cfg, 0)
+        }
+    };
+    let input = SyntheticFrame::new(&cfg, points, 1);
+    let gpu = Gpu::new()?;
+    let detector = Detector::new(&gpu, cfg, &w, input.rig()?, points)?;
+    println!(
+        "built {} on {} in {:.1} s ({} kernels per frame)",
+        detector.config().name,
+        gpu.info().name,
+        t.elapsed().as_secs_f64(),
+        detector.kernels().len()
+    );
+    let profile = Profile::measure(&gpu, &detector, &input.frame(), warmup, frames)?;
+    println!("{profile}");
+    Ok(true)
+}
+
 fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
     let cfg = Config::load(config)?;
     let (text, ok) = match check {
@@ -399,6 +460,75 @@ fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
     };
     print_stdout(&text)?;
     Ok(ok)
+}
+
+/// The demo's model: the tiny config, built into the binary.
+const DEMO_CONFIG: &str = include_str!("../../configs/bevdilation-tiny.json");
+/// The seed of the demo's random weights.
+const DEMO_WEIGHTS_SEED: u64 = 2026;
+
+fn demo(out: &Path, seed: u64) -> Result<bool> {
+    let cfg = Config::from_json(DEMO_CONFIG)?;
+    println!(
+        "NOTE: the demo's weights are RANDOM (Weights::random, seed {DEMO_WEIGHTS_SEED}), not trained: the boxes show \
+         the engine running the whole graph end to end, not a detector's judgement."
+    );
+    let t = Instant::now();
+    let (frame, gt) = bevdilation::synth::scene_frame(&cfg, seed)?;
+    let synth_ms = t.elapsed().as_secs_f64() * 1e3;
+    let t = Instant::now();
+    let gpu = Gpu::new()?;
+    let weights = Weights::random(&cfg, DEMO_WEIGHTS_SEED);
+    let rig = Detector::rig_for(&cfg, &frame)?;
+    let mut detector = Detector::new(&gpu, cfg.clone(), &weights, rig, frame.num_points())?;
+    let setup_ms = t.elapsed().as_secs_f64() * 1e3;
+    let (det, timing) = detector.detect_frame(&gpu, &frame)?;
+    for warning in det.report.warnings() {
+        println!("frame report: {warning}");
+    }
+
+    std::fs::create_dir_all(out).map_err(|e| Error::Invalid(format!("{}: {e}", out.display())))?;
+    let frame_dir = out.join("frame");
+    bevdilation::synth::write_frame(&frame_dir, &frame, &gt)?;
+    let mut file = DetectionsFile::from_detections(&det, &cfg.classes)?;
+    for (k, v) in [("synthesise_scene", synth_ms), ("setup", setup_ms), ("gpu_and_readback", timing.gpu_ms)] {
+        file.timing_ms.insert(k.to_string(), v);
+    }
+    file.write(&out.join("detections.json"))?;
+    let gt_boxes: Vec<[f32; 9]> = gt
+        .boxes
+        .iter()
+        .map(|b| {
+            let (c, d, v) = (b.center, b.size, b.velocity);
+            [c[0], c[1], c[2], d[0], d[1], d[2], b.yaw, v[0], v[1]].map(|x| x as f32)
+        })
+        .collect();
+    let gt_labels: Vec<u32> = gt.boxes.iter().map(|b| b.label_id as u32).collect();
+    let scene = BevScene::from_detector(&gpu, &detector, &frame.points, &det)?.with_ground_truth(&gt_boxes, &gt_labels);
+    bev_png::write(&out.join("bev.png"), &scene)?;
+
+    println!(
+        "scene (seed {seed}): {} points, {} ground-truth boxes; {} voxels, {} cells added by the SVDB dilation",
+        frame.num_points(),
+        gt.boxes.len(),
+        det.report.voxels.voxels,
+        det.report.dilation.added
+    );
+    println!("{} detections (random weights), the first ten:", file.boxes.len());
+    for b in file.boxes.iter().take(10) {
+        println!(
+            "  {:<22} score {:.3}  centre ({:7.2}, {:7.2}, {:5.2})  size ({:.2}, {:.2}, {:.2})  yaw {:+.2}",
+            b.label, b.score, b.center[0], b.center[1], b.center[2], b.size[0], b.size[1], b.size[2], b.yaw
+        );
+    }
+    println!("synthesis {synth_ms:.0} ms, setup {setup_ms:.0} ms, GPU frame + readback {:.0} ms", timing.gpu_ms);
+    println!(
+        "wrote {}, {} and the frame directory {}",
+        out.join("detections.json").display(),
+        out.join("bev.png").display(),
+        frame_dir.display()
+    );
+    Ok(true)
 }
 
 fn devices() -> Result<bool> {
@@ -453,6 +583,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Devices => devices(),
+        Command::Demo { out, seed } => demo(&out, seed),
         Command::Weights { config, check, prefix } => weights(&config, check.as_deref(), &prefix),
         Command::Eval { results, nuscenes, version, split, out } => eval(&results, &nuscenes, &version, &split, &out),
         Command::Detect { config, weights, prefix, frame, frames, out, out_dir, max_points, dump, bev_png } => {
@@ -465,6 +596,9 @@ fn main() -> ExitCode {
         }
         Command::Synth { config, out, frames, seed, sweeps, azimuth_steps } => {
             synth(&config, &out, frames, seed, sweeps, azimuth_steps)
+        }
+        Command::Bench { config, weights, frames, warmup, points } => {
+            bench(&config, weights.as_deref(), frames, warmup, points)
         }
     };
     match result {

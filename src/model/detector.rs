@@ -25,12 +25,13 @@ use std::time::Instant;
 use crate::calib::{test_time_aug, CameraCalib, Mat4};
 use crate::error::{shape_err, Error, Result};
 use crate::frame::{FrameData, RgbImage};
-use crate::gpu::{DType, Gpu, Kernel, Tensor};
+use crate::gpu::{DType, Gpu, Kernel, Tensor, TimedRun};
 use crate::model::camera::{CameraBranch, CameraKernels, CameraRig};
 use crate::model::config::Config;
 use crate::model::dump::{coords_order, write_safetensors, HostTensor};
 use crate::model::head::{Head, HeadRun};
 use crate::model::params::Params;
+use crate::model::profile::Stage;
 use crate::model::report::{FrameReport, FIXED_WORDS};
 use crate::model::sbdb::{Sbdb, SbdbCascadeRun};
 use crate::model::sparse_encoder::SparseEncoder;
@@ -69,6 +70,15 @@ pub struct FrameTiming {
     pub upload_ms: f64,
     /// The one submission (warp and whole graph) and the detections readback, waited for.
     pub gpu_ms: f64,
+}
+
+/// Appends `ks` to the last run when it is of `stage`, else starts a run.
+fn push_run<'a>(runs: &mut Vec<(Stage, Vec<&'a Kernel>)>, stage: Stage, ks: Vec<&'a Kernel>) {
+    match runs.last_mut() {
+        Some((last, run)) if *last == stage => run.extend(ks),
+        _ if ks.is_empty() => {}
+        _ => runs.push((stage, ks)),
+    }
 }
 
 /// The prepared detector for one config, weights and camera rig.
@@ -159,7 +169,17 @@ impl Detector {
         };
 
         let svdb = Svdb::load(gpu, weights, &cfg)?;
-        let svdb_run = svdb.prepare(gpu, &bev.coords, &bev.features, Count::Device(&bev.count), &camera.bev)?;
+        // The encoder's BEV sites are distinct cells of its [1, Y, X] grid: with the cells the
+        // dilation adds, at most Y * X voxels.
+        let cells = bev.shape.iter().product::<usize>();
+        let svdb_run = svdb.prepare_with_capacity(
+            gpu,
+            &bev.coords,
+            &bev.features,
+            Count::Device(&bev.count),
+            &camera.bev,
+            cells.max(bev.coords.shape()[0]),
+        )?;
         let sbdb = Sbdb::load(gpu, weights, &cfg)?;
         let last = sbdb.layers.last().expect("Sbdb::load rejects zero layers");
         let bev_shape = svdb_run.bev.shape();
@@ -334,14 +354,33 @@ impl Detector {
     /// Every kernel of a prepared-image frame in execution order (one submission): camera branch, voxelization,
     /// sparse encoder, SVDB, SBDB, head, then the copies into the readback buffer.
     pub fn kernels(&self) -> Vec<&Kernel> {
-        let mut ks = self.camera_run.all();
-        ks.extend(self.voxelize_run.kernels());
-        ks.extend(self.encoder.kernels());
-        ks.extend(self.svdb_run.kernels());
-        ks.extend(self.sbdb_run.kernels());
-        ks.extend(self.head_run.kernels());
-        ks.extend(&self.report_run);
-        ks
+        self.stages().into_iter().flat_map(|(_, ks)| ks).collect()
+    }
+
+    /// [`Detector::kernels`] cut into consecutive runs of one [`Stage`] each, in execution order (a
+    /// stage may recur: the camera stages alternate per camera, the head and its decoding interleave).
+    pub fn stages(&self) -> Vec<(Stage, Vec<&Kernel>)> {
+        let mut runs: Vec<(Stage, Vec<&Kernel>)> = Vec::new();
+        for st in &self.camera_run.stages {
+            let stage = match st.name.as_str() {
+                n if n == "normalize" || n.starts_with("backbone") => Stage::ImageBackbone,
+                "fpn" => Stage::Fpn,
+                _ => Stage::DepthNet,
+            };
+            push_run(&mut runs, stage, st.kernels.iter().collect());
+        }
+        push_run(&mut runs, Stage::BevPool, self.camera_run.bev.all().to_vec());
+        push_run(&mut runs, Stage::Voxelization, self.voxelize_run.kernels());
+        push_run(&mut runs, Stage::SparseEncoder, self.encoder.kernels());
+        push_run(&mut runs, Stage::Svdb, self.svdb_run.kernels());
+        push_run(&mut runs, Stage::Sbdb, self.sbdb_run.kernels());
+        for k in self.head_run.kernels() {
+            let stage = if Stage::is_decode_kernel(&k.label) { Stage::Decode } else { Stage::Head };
+            push_run(&mut runs, stage, vec![k]);
+        }
+        // The copies into the readback buffer close the frame.
+        push_run(&mut runs, Stage::Decode, self.report_run.iter().collect());
+        runs
     }
 
     /// Checks `points [N, F]` (values) and the capacity.
@@ -441,6 +480,17 @@ impl Detector {
         let det = self.read_frame(gpu, n as u32)?;
         timing.gpu_ms = t.elapsed().as_secs_f64() * 1e3;
         Ok((det, timing))
+    }
+
+    /// [`Detector::detect`] with GPU timestamps around every run of [`Detector::stages`] inside the
+    /// one submission (when the adapter has them): the same kernels, one readback for the detections;
+    /// read the stage times afterwards with [`TimedRun::read`].
+    pub fn detect_timed(&self, gpu: &Gpu, frame: &Frame) -> Result<(Detections, Option<TimedRun>)> {
+        let n = self.upload(gpu, frame)?;
+        let stages = self.stages();
+        let segments: Vec<&[&Kernel]> = stages.iter().map(|(_, ks)| ks.as_slice()).collect();
+        let timed = gpu.run_timed(&segments)?;
+        Ok((self.read_frame(gpu, n as u32)?, timed))
     }
 
     /// The last frame's voxelization counters (points outside the range, non-finite, voxels over

@@ -12,6 +12,7 @@ pub mod head;
 pub mod mamba;
 pub mod mm_dcn;
 pub mod params;
+pub mod profile;
 pub mod report;
 pub mod sbdb;
 pub mod sparse_encoder;

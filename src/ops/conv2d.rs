@@ -9,7 +9,7 @@ use super::gemm::{gemm, ChannelAxis, GemmDesc};
 use super::matmul::{epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 use crate::reference::{conv2d as reference, Rng, Tol};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv2d", "../../shaders/conv2d.wgsl");
@@ -183,8 +183,17 @@ impl Conv2d {
         self
     }
 
-    /// `out [cout, ho, wo] = epilogue(conv(x [cin, h, w]) + bias)`; `epi.bias` must be unset.
+    /// `out [cout, ho, wo] = epilogue(conv(x [cin, h, w]) + bias)`; `epi.bias` must be unset. The
+    /// kernel carries its FLOPs (2 x the multiply-adds) for the profile.
     pub fn kernel(&self, gpu: &Gpu, x: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
+        let kernel = self.launch(gpu, x, out, epi)?;
+        let d = &self.desc;
+        let flops = 2 * (out.numel() * (d.cin / d.groups) * d.kernel[0] * d.kernel[1]) as u64;
+        Ok(kernel.with_flops(Flops::Fixed(flops)))
+    }
+
+    /// [`Conv2d::kernel`] on the path that fits the shapes and the core.
+    fn launch(&self, gpu: &Gpu, x: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
         const OP: &str = "conv2d";
         check_nonempty(OP, &[x, out])?;
         let d = &self.desc;

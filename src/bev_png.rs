@@ -151,11 +151,13 @@ struct Canvas {
     width: usize,
     height: usize,
     data: Vec<u8>,
+    /// Pixels at `x >= clip` are not drawn: boxes beyond the range stay off the legend panel.
+    clip: usize,
 }
 
 impl Canvas {
     fn set(&mut self, x: i64, y: i64, c: Rgb) {
-        if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {
+        if x >= 0 && y >= 0 && (x as usize) < self.width.min(self.clip) && (y as usize) < self.height {
             let i = 3 * (y as usize * self.width + x as usize);
             self.data[i..i + 3].copy_from_slice(&c);
         }
@@ -304,8 +306,9 @@ pub fn render_bev(scene: &BevScene, map_size: usize) -> RgbImage {
     let v = view(scene, map_size);
     let legend_h = 60 + 16 * (5 + scene.classes.len());
     let (width, height) = (v.width + LEGEND_WIDTH, v.height.max(legend_h));
-    let mut cv = Canvas { width, height, data: BACKGROUND.repeat(width * height) };
+    let mut cv = Canvas { width, height, data: BACKGROUND.repeat(width * height), clip: width };
     cv.rect(v.width as i64, 0, width as i64, height as i64, PANEL);
+    cv.clip = v.width;
 
     // Cells: `(y, x)` spans [x_min + x * cw, +cw] x [y_min + y * ch, +ch].
     let [ny, nx] = scene.bev_hw;
@@ -361,6 +364,7 @@ pub fn render_bev(scene: &BevScene, map_size: usize) -> RgbImage {
     }
 
     // Legend.
+    cv.clip = width;
     let (lx, mut ly) = (v.width as i64 + 12, 12i64);
     let mut entry = |cv: &mut Canvas, swatch: &dyn Fn(&mut Canvas, i64, i64), label: &str| {
         swatch(cv, lx, ly);

@@ -73,3 +73,17 @@ fn geometry_and_colours() {
     bevdilation::bev_png::write(&path, &scene()).unwrap();
     assert_eq!(read_image(&path).unwrap(), render_bev(&scene(), bevdilation::bev_png::DEFAULT_MAP_SIZE));
 }
+
+#[test]
+fn boxes_beyond_the_range_stay_off_the_legend() {
+    // A barrier (a class not otherwise present) centred 14 m right of a map that ends at 10 m, long
+    // enough to cross the map's right edge: only its part inside the map is drawn.
+    let mut s = scene();
+    s.detections = vec![BevBox { bbox: [13.0, 0.0, 0.0, 8.0, 1.0, 1.0, 0.0, 0.0, 0.0], label: 5 }];
+    let img = render_bev(&s, 800);
+    let barrier = class_colour(5);
+    let drawn = |xs: std::ops::Range<usize>| xs.clone().any(|x| (0..img.height).any(|y| px(&img, x, y) == barrier));
+    assert!(drawn(760..800), "the part inside the map is drawn");
+    // The legend lists the barrier in a swatch 14 px wide at x 812..826; nothing else of it beyond.
+    assert!(!drawn(826..img.width), "the box's outside part does not reach into the legend panel");
+}

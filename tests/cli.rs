@@ -149,3 +149,29 @@ fn copy_dir(from: &Path, to: &Path) {
         std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
     }
 }
+
+/// `bevdilation demo`: says its weights are random, writes detections, the picture and a frame
+/// directory that reads back for the tiny config.
+#[test]
+fn demo_command() {
+    let out = temp_dir("demo");
+    let o = Command::new(env!("CARGO_BIN_EXE_bevdilation"))
+        .args(["demo", "--seed", "3", "--out"])
+        .arg(&out)
+        .output()
+        .expect("the binary runs");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "demo failed: {}{}", stdout, stderr(&o));
+    assert!(stdout.contains("weights are RANDOM"), "the demo must say its weights are random: {stdout}");
+    let cfg = Config::load(root().join("configs/bevdilation-tiny.json")).unwrap();
+    let file = DetectionsFile::read(&out.join("detections.json")).unwrap();
+    assert!(file.boxes.windows(2).all(|w| w[0].score >= w[1].score), "scores descending");
+    assert!(file.boxes.iter().all(|b| cfg.classes.contains(&b.label)));
+    let png = bevdilation::frame::read_image(&out.join("bev.png")).unwrap();
+    assert!(png.width > png.height && png.height >= 400, "a map with a legend panel: {}x{}", png.width, png.height);
+    let frame = bevdilation::frame::FrameData::read(&out.join("frame"), &cfg).unwrap();
+    assert!(frame.num_points() > 1000);
+    let gt = bevdilation::synth::GroundTruth::read(&out.join("frame").join("gt.json")).unwrap();
+    assert!(!gt.boxes.is_empty());
+    let _ = std::fs::remove_dir_all(&out);
+}

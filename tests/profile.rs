@@ -89,7 +89,7 @@ fn out(n: usize, k: usize, s: usize, p: usize) -> usize {
 fn tiny_profile_has_every_stage_one_sync_and_counted_flops() {
     let gpu = gpu();
     let cfg = config("bevdilation-tiny.json");
-    let input = SyntheticFrame::new(&cfg, 6000, 2);
+    let input = SyntheticFrame::new(&cfg, 6000, 2).unwrap();
     let detector = Detector::new(gpu, cfg.clone(), &Weights::random(&cfg, 1), input.rig().unwrap(), 6000).unwrap();
     let flat: Vec<&str> = detector.kernels().iter().map(|k| k.label.as_str()).collect();
     let staged: Vec<&str> = detector.stages().iter().flat_map(|(_, ks)| ks.iter().map(|k| k.label.as_str())).collect();

@@ -428,7 +428,7 @@ fn bench(config: &Path, weights: Option<&Path>, frames: usize, warmup: usize, po
             Weights::random(&cfg, 0)
         }
     };
-    let input = SyntheticFrame::new(&cfg, points, 1);
+    let input = SyntheticFrame::new(&cfg, points, 1)?;
     let gpu = Gpu::new()?;
     let detector = Detector::new(&gpu, cfg, &w, input.rig()?, points)?;
     println!(

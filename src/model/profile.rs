@@ -20,7 +20,6 @@ use crate::model::camera::CameraRig;
 use crate::model::config::Config;
 use crate::model::detector::{Detector, Frame};
 use crate::model::report::FrameReport;
-use crate::reference::rig::camera_to_ego;
 use crate::reference::Rng;
 
 /// A stage of the frame, in execution order.
@@ -293,42 +292,15 @@ impl fmt::Display for Profile {
     }
 }
 
-/// Yaw (degrees, ego x forward, y left) of the nuScenes cameras by name; others spread evenly.
-fn camera_yaw(name: &str, i: usize, n: usize) -> f64 {
-    match name {
-        "CAM_FRONT" => 0.0,
-        "CAM_FRONT_LEFT" => 55.0,
-        "CAM_FRONT_RIGHT" => -55.0,
-        "CAM_BACK_LEFT" => 110.0,
-        "CAM_BACK_RIGHT" => -110.0,
-        "CAM_BACK" => 180.0,
-        _ => 360.0 * i as f64 / n.max(1) as f64,
-    }
-}
-
-/// A nuScenes-like rig for `cfg`: each of `camera.names` looking out around the car at its nuScenes
-/// heading, mounted 1.6 m up near the car's outline, focal length 0.79 x the source width (nuScenes'
-/// 1260 px at 1600), the config's test-time resize and crop.
-pub fn synthetic_cameras(cfg: &Config) -> Vec<CameraCalib> {
+/// The nuScenes-like rig of the synthetic scenes ([`crate::synth::rig`]: nuScenes' mounting positions,
+/// headings and intrinsics scaled to the source size) with the config's test-time resize and crop.
+pub fn synthetic_cameras(cfg: &Config) -> Result<Vec<CameraCalib>> {
     let cam = &cfg.camera;
-    let [hs, ws] = cam.src_size_hw;
     let (post_rot, post_tran) = test_time_aug(cam.src_size_hw, cam.input_size_hw, cam.resize_test);
-    let n = cam.names.len();
-    let f = 0.7875 * ws as f64;
-    cam.names
-        .iter()
-        .enumerate()
-        .map(|(i, name)| {
-            let yaw = camera_yaw(name, i, n).to_radians();
-            let t = [1.0 * yaw.cos() + 0.5, 0.8 * yaw.sin(), 1.6];
-            CameraCalib {
-                intrinsics: [[f, 0.0, ws as f64 / 2.0], [0.0, f, hs as f64 / 2.0], [0.0, 0.0, 1.0]],
-                sensor2ego: camera_to_ego(yaw, 0.0, 0.0, t),
-                post_rot,
-                post_tran,
-            }
-        })
-        .collect()
+    Ok(crate::synth::rig(&cam.names, cam.src_size_hw)?
+        .into_iter()
+        .map(|c| CameraCalib { intrinsics: c.intrinsics, sensor2ego: c.sensor2ego, post_rot, post_tran })
+        .collect())
 }
 
 /// A synthetic frame for a config: points and warped images (see [`SyntheticFrame::new`]).
@@ -346,7 +318,7 @@ impl SyntheticFrame {
     /// 25 % on the faces of 60 car- to truck-sized boxes, 15 % uniform in the range (vegetation,
     /// noise); features x, y, z, intensity 0..255, time lag 0..0.5 s (extra features uniform 0..1).
     /// Images uniform in 0..255 at the network input size, one per camera of [`synthetic_cameras`].
-    pub fn new(cfg: &Config, n: usize, seed: u64) -> SyntheticFrame {
+    pub fn new(cfg: &Config, n: usize, seed: u64) -> Result<SyntheticFrame> {
         let mut rng = Rng::new(seed);
         let r = cfg.lidar.point_cloud_range.map(|v| v as f32);
         let f = cfg.lidar.point_features;
@@ -395,10 +367,10 @@ impl SyntheticFrame {
             }
         }
         let [h, w] = cfg.camera.input_size_hw;
-        let cameras = synthetic_cameras(cfg);
+        let cameras = synthetic_cameras(cfg)?;
         let image_shape = [cameras.len(), 3, h, w];
         let images = rng.vec(image_shape.iter().product(), 0.0, 255.0);
-        SyntheticFrame { points, images, image_shape, cameras }
+        Ok(SyntheticFrame { points, images, image_shape, cameras })
     }
 
     pub fn frame(&self) -> Frame<'_> {

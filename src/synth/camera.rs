@@ -58,14 +58,14 @@ const RIG: [RigCamera; 6] = [
 
 /// A camera's calibration: intrinsics for the image size and the rigid camera-to-ego transform.
 #[derive(Clone, Debug, PartialEq)]
-pub struct CameraRig {
+pub struct SynthCamera {
     pub name: String,
     pub intrinsics: Mat3,
     pub sensor2ego: Mat4,
 }
 
 /// The rig for `names` (each a nuScenes camera name) and images of `size_hw`.
-pub fn rig(names: &[String], size_hw: [usize; 2]) -> Result<Vec<CameraRig>> {
+pub fn rig(names: &[String], size_hw: [usize; 2]) -> Result<Vec<SynthCamera>> {
     let [h, w] = size_hw;
     if h == 0 || w == 0 {
         return Err(Error::Invalid(format!("synth: camera image size {size_hw:?} is empty")));
@@ -90,7 +90,7 @@ pub fn rig(names: &[String], size_hw: [usize; 2]) -> Result<Vec<CameraRig>> {
                 [right[2], down[2], forward[2], t[2]],
                 [0.0, 0.0, 0.0, 1.0],
             ];
-            Ok(CameraRig { name: name.clone(), intrinsics, sensor2ego })
+            Ok(SynthCamera { name: name.clone(), intrinsics, sensor2ego })
         })
         .collect()
 }
@@ -120,7 +120,7 @@ fn project(k: &Mat3, s2e: &Mat4, p: [f64; 3]) -> (f64, f64, f64) {
 }
 
 /// Renders `scene` as seen by `cam` into an image of `size_hw`.
-pub fn render(scene: &Scene, cam: &CameraRig, size_hw: [usize; 2]) -> Result<RgbImage> {
+pub fn render(scene: &Scene, cam: &SynthCamera, size_hw: [usize; 2]) -> Result<RgbImage> {
     let [h, w] = size_hw;
     let k_inv =
         inverse3(&cam.intrinsics).map_err(|e| Error::Invalid(format!("synth: {}: intrinsics {e}", cam.name)))?;

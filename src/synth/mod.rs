@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::frame::{CameraView, FrameData};
 use crate::model::config::Config;
-pub use camera::{render, rig, CameraRig};
+pub use camera::{render, rig, SynthCamera};
 pub use lidar::{scan, LidarParams, LidarScan, Target};
 pub use scene::{Scene, SceneBox, SceneParams, GROUND_Z};
 

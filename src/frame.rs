@@ -7,7 +7,8 @@
 //!   "sensor2ego"}, ...]}`; `sensor2ego` is a row-major 4x4 matrix or `{"translation": [x,y,z],
 //!   "rotation": [w,x,y,z]}` (nuScenes convention). Optional: a per-camera `ego2global` (the ego pose
 //!   at that camera's timestamp; camera 0's is the key pose the lift-splat works in, ARCHITECTURE.md
-//!   §1), a frame-level `ego2global` (the LiDAR ego pose, for exporting boxes to the global frame) and
+//!   §1), a frame-level `ego2global` (the ego pose the points are expressed in — for nuScenes frames
+//!   CAM_FRONT's, as the original's `ToEgo` — for exporting boxes to the global frame) and
 //!   `sample_token` (nuScenes).
 //! - images: PNG (RGB or RGBA, alpha ignored) or JPEG (RGB), at the config's `camera.src_size_hw`.
 //!
@@ -52,7 +53,7 @@ pub struct FrameData {
     pub points: Vec<f32>,
     pub point_features: usize,
     pub cameras: Vec<CameraView>,
-    /// The LiDAR ego pose (for boxes in the global frame).
+    /// The ego pose the points are in (nuScenes: CAM_FRONT's), for boxes in the global frame.
     pub ego2global: Option<Mat4>,
     pub sample_token: Option<String>,
 }

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use bevdilation::detections::DetectionsFile;
+use bevdilation::eval::Submission;
 use bevdilation::model::Config;
 
 fn root() -> PathBuf {
@@ -139,6 +140,71 @@ fn detect_command() {
 
     let o = detect(&["--weights", weights, "--prefix", "weights/"]);
     assert!(!o.status.success() && stderr(&o).contains("--frame"), "no frame given: {}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// `--frames` over frames carrying nuScenes sample tokens and ego poses writes `results_nusc.json`: it reads
+/// back with the eval reader, lists each token once, and a box's global centre is the frame's ego2global
+/// applied to its ego centre (computed here with the plain 4x4 matrix).
+#[test]
+fn frames_submission_file() {
+    let Some(g) = golden::Golden::open() else { return };
+    let cfg = Config::load(root().join("configs/bevdilation-tiny.json")).unwrap();
+    let tmp = temp_dir("submission");
+    // A yaw of 0.7 rad about z, a small tilt and a translation: a pose with every rotation entry non-zero.
+    let (c, s) = (0.7f64.cos(), 0.7f64.sin());
+    let (ct, st) = (0.05f64.cos(), 0.05f64.sin());
+    let rz = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]];
+    let rx = [[1.0, 0.0, 0.0], [0.0, ct, -st], [0.0, st, ct]];
+    let r: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| rz[i][k] * rx[k][j]).sum()));
+    let t = [400.0, 1100.0, 0.5];
+    let mut pose = [[0.0; 4]; 4];
+    for i in 0..3 {
+        pose[i][..3].copy_from_slice(&r[i]);
+        pose[i][3] = t[i];
+    }
+    pose[3][3] = 1.0;
+    for (name, token) in [("a", "token-a"), ("b", "token-b")] {
+        let mut frame = g.frame_data(&cfg.camera.names, None);
+        frame.sample_token = Some(token.into());
+        frame.ego2global = Some(pose);
+        frame.write(&tmp.join("frames").join(name)).unwrap();
+    }
+    let out_dir = tmp.join("out");
+    let o = detect(&[
+        "--weights",
+        g.path.to_str().unwrap(),
+        "--prefix",
+        "weights/",
+        "--frames",
+        tmp.join("frames").to_str().unwrap(),
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "detect failed: {}", stderr(&o));
+    let sub = Submission::load(&out_dir.join("results_nusc.json")).unwrap();
+    assert_eq!(sub.meta["use_camera"], true);
+    assert_eq!(sub.meta["use_lidar"], true);
+    let tokens: Vec<&str> = sub.results.0.iter().map(|(t, _)| t.as_str()).collect();
+    assert_eq!(tokens, ["token-a", "token-b"]);
+    let ego = DetectionsFile::read(&out_dir.join("a.json")).unwrap();
+    for (_, boxes) in &sub.results.0 {
+        assert_eq!(boxes.len(), ego.boxes.len());
+        assert!(!boxes.is_empty(), "the golden case keeps boxes");
+        for (b, e) in boxes.iter().zip(&ego.boxes) {
+            let p = e.center.map(f64::from);
+            for i in 0..3 {
+                let want = (0..3).map(|k| pose[i][k] * p[k]).sum::<f64>() + pose[i][3];
+                assert!((b.translation[i] - want).abs() < 1e-6, "centre {i}: {} vs {want}", b.translation[i]);
+            }
+            // Width, length, height and the class, as the original's export (serde_json's default float
+            // parsing may be 1 ulp off: compare to 1e-12).
+            let wlh = [e.size[1], e.size[0], e.size[2]];
+            assert!(b.size.iter().zip(wlh).all(|(&x, y)| (x - y as f64).abs() < 1e-12), "{:?} vs {wlh:?}", b.size);
+            assert_eq!(b.detection_name, e.label);
+            assert!((b.detection_score - e.score as f64).abs() < 1e-12);
+        }
+    }
     let _ = std::fs::remove_dir_all(&tmp);
 }
 

@@ -7,11 +7,13 @@ use std::time::Instant;
 
 use bevdilation::bev_png::{self, BevScene};
 use bevdilation::detections::DetectionsFile;
+use bevdilation::eval::results::{Results, Submission, SubmissionBox};
 use bevdilation::eval::{evaluate_files, DetectionConfig};
 use bevdilation::frame::FrameData;
 use bevdilation::model::detector::Detector;
 use bevdilation::model::weights::{format_table, table};
 use bevdilation::model::{Config, Weights};
+use bevdilation::nuscenes::quaternion;
 use bevdilation::ops::matmul::MatmulCore;
 use bevdilation::ops::self_checks;
 use bevdilation::{Error, Gpu, Result};
@@ -70,7 +72,9 @@ enum Command {
         /// With --frame: the detections file to write (default: print the JSON to stdout).
         #[arg(long, value_name = "FILE", conflicts_with = "frames")]
         out: Option<PathBuf>,
-        /// With --frames: the folder (created if needed) receiving one `<frame directory name>.json` per frame.
+        /// With --frames: the folder (created if needed) receiving one `<frame directory name>.json` per frame,
+        /// and `results_nusc.json` (the nuScenes submission format, boxes in the global frame) when every
+        /// frame carries a `sample_token` and a frame-level `ego2global`.
         #[arg(long, value_name = "DIR", conflicts_with = "frame")]
         out_dir: Option<PathBuf>,
         /// Room for this many points per frame (default: the largest frame's point count).
@@ -219,19 +223,14 @@ impl Session {
     }
 }
 
-/// Reads the frame in `dir`, timing it.
-fn read_frame(dir: &Path, cfg: &Config) -> Result<(FrameData, f64)> {
-    let t = Instant::now();
-    let frame = FrameData::read(dir, cfg)?;
-    Ok((frame, t.elapsed().as_secs_f64() * 1e3))
-}
-
 fn detect_one(args: &DetectArgs, dir: &Path, out: Option<&Path>) -> Result<bool> {
     let cfg = Config::load(&args.config)?;
     if !dir.is_dir() {
         return Err(Error::Invalid(format!("{}: no such frame directory", dir.display())));
     }
-    let (frame, read_ms) = read_frame(dir, &cfg)?;
+    let t = Instant::now();
+    let frame = FrameData::read(dir, &cfg)?;
+    let read_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut session = Session::new(args, &frame, args.max_points.unwrap_or(frame.num_points()))?;
     let mut file = session.detect(&frame, read_ms)?;
     file.timing_ms.insert("setup".to_string(), session.setup_ms);
@@ -275,26 +274,60 @@ fn detect_many(args: &DetectArgs, root: &Path, out_dir: &Path) -> Result<bool> {
             n
         }
     };
+    let sources = dirs
+        .iter()
+        .map(|dir| FrameSource {
+            name: dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            load: Box::new(|| FrameData::read(dir, &cfg)),
+        })
+        .collect();
+    run_frames(args, &cfg, sources, max_points, out_dir)
+}
+
+/// One frame of a many-frame run: the name of its output file (without `.json`) and how to build it.
+struct FrameSource<'a> {
+    name: String,
+    load: Box<dyn Fn() -> Result<FrameData> + 'a>,
+}
+
+/// Runs every frame with a progress bar, writing `OUT_DIR/<name>.json` per frame and, when every
+/// processed frame carries a nuScenes sample token and a frame-level ego pose, `OUT_DIR/results_nusc.json`
+/// (the official submission format). A frame that fails (files, calibration) fails alone; the weights or
+/// the GPU failing stops the run. Returns whether every frame succeeded.
+fn run_frames(
+    args: &DetectArgs,
+    cfg: &Config,
+    sources: Vec<FrameSource>,
+    max_points: usize,
+    out_dir: &Path,
+) -> Result<bool> {
     std::fs::create_dir_all(out_dir).map_err(|e| Error::Invalid(format!("{}: {e}", out_dir.display())))?;
-    let bar = indicatif::ProgressBar::new(dirs.len() as u64);
+    let bar = indicatif::ProgressBar::new(sources.len() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta} {msg}")
             .expect("a valid template"),
     );
     let mut session: Option<Session> = None;
     let mut failed = Vec::new();
-    for dir in &dirs {
-        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut submission = SubmissionBuilder::default();
+    for source in &sources {
+        let name = &source.name;
         bar.set_message(name.clone());
-        // A bad frame (files, calibration) fails alone; the weights or the GPU failing stops the run.
-        let read = read_frame(dir, &cfg).and_then(|(frame, ms)| Detector::rig_for(&cfg, &frame).map(|_| (frame, ms)));
+        let read = (|| -> Result<(FrameData, f64)> {
+            let t = Instant::now();
+            let frame = (source.load)()?;
+            Detector::rig_for(cfg, &frame)?;
+            Ok((frame, t.elapsed().as_secs_f64() * 1e3))
+        })();
         let done = (|| -> std::result::Result<(), FrameError> {
             let (frame, read_ms) = read?;
             if session.is_none() {
                 session = Some(Session::new(args, &frame, max_points).map_err(Fatal)?);
             }
             let s = session.as_mut().expect("set above");
-            s.detect(&frame, read_ms)?.write(&out_dir.join(format!("{name}.json")))?;
+            let file = s.detect(&frame, read_ms)?;
+            file.write(&out_dir.join(format!("{name}.json")))?;
+            submission.add(name, &frame, file)?;
             Ok(())
         })();
         match done {
@@ -305,22 +338,90 @@ fn detect_many(args: &DetectArgs, root: &Path, out_dir: &Path) -> Result<bool> {
             }
             Err(FrameError::Frame(e)) => {
                 bar.suspend(|| eprintln!("error: {e}"));
-                failed.push(name);
+                failed.push(name.clone());
             }
         }
         bar.inc(1);
     }
     bar.finish_and_clear();
-    // A nuScenes submission file (for frames carrying sample tokens) would be assembled here from the
-    // per-frame files just written.
+    submission.finish(out_dir)?;
     eprintln!(
         "{} of {} frames -> {}{}",
-        dirs.len() - failed.len(),
-        dirs.len(),
+        sources.len() - failed.len(),
+        sources.len(),
         out_dir.display(),
         if failed.is_empty() { String::new() } else { format!("; failed: {}", failed.join(", ")) }
     );
     Ok(failed.is_empty())
+}
+
+/// The nuScenes submission of a many-frame run, gathered frame by frame.
+#[derive(Default)]
+struct SubmissionBuilder {
+    results: Vec<(String, Vec<SubmissionBox>)>,
+    /// Processed frames without a sample token or a frame-level ego2global.
+    without_token: Vec<String>,
+}
+
+impl SubmissionBuilder {
+    /// Adds a frame's boxes, moved to the global frame by the frame's `ego2global` (the ego pose its
+    /// points are in: CAM_FRONT's for nuScenes frames) through the eval module's export.
+    fn add(&mut self, name: &str, frame: &FrameData, file: DetectionsFile) -> Result<()> {
+        let (Some(token), Some(pose)) = (&frame.sample_token, &frame.ego2global) else {
+            self.without_token.push(name.to_string());
+            return Ok(());
+        };
+        if self.results.iter().any(|(t, _)| t == token) {
+            return Err(Error::Invalid(format!("frame {name}: sample token {token} of an earlier frame again")));
+        }
+        let translation = [pose[0][3], pose[1][3], pose[2][3]];
+        let rotation = quaternion::from_rotation_matrix(&std::array::from_fn(|i| [pose[i][0], pose[i][1], pose[i][2]]));
+        let boxes = file
+            .boxes
+            .iter()
+            .map(|b| {
+                let ego_box = [
+                    b.center[0],
+                    b.center[1],
+                    b.center[2],
+                    b.size[0],
+                    b.size[1],
+                    b.size[2],
+                    b.yaw,
+                    b.velocity[0],
+                    b.velocity[1],
+                ];
+                SubmissionBox::from_ego_box(token, &ego_box, b.score, &b.label, translation, rotation)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        self.results.push((token.clone(), boxes));
+        Ok(())
+    }
+
+    /// Writes `out_dir/results_nusc.json` when every processed frame carried a token and a pose.
+    fn finish(self, out_dir: &Path) -> Result<()> {
+        if self.results.is_empty() {
+            return Ok(());
+        }
+        if !self.without_token.is_empty() {
+            eprintln!(
+                "warning: no results_nusc.json: {} frames carry no sample_token or ego2global (e.g. {})",
+                self.without_token.len(),
+                self.without_token[0]
+            );
+            return Ok(());
+        }
+        let submission = Submission {
+            meta: serde_json::json!({
+                "use_camera": true, "use_lidar": true, "use_radar": false, "use_map": false, "use_external": false
+            }),
+            results: Results(self.results),
+        };
+        let path = out_dir.join("results_nusc.json");
+        submission.write(&path)?;
+        eprintln!("nuScenes submission ({} samples) -> {}", submission.results.0.len(), path.display());
+        Ok(())
+    }
 }
 
 /// Why a frame of `--frames` failed: alone, or for every frame.

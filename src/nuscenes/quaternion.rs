@@ -44,6 +44,30 @@ pub fn yaw(q: &Quat) -> f64 {
     r[1][0].atan2(r[0][0])
 }
 
+/// The unit quaternion of a rotation matrix (Shepperd's method: the largest of `w, x, y, z` is taken
+/// from the diagonal, the others from off-diagonal sums, for accuracy), with `w >= 0`.
+pub fn from_rotation_matrix(r: &[[f64; 3]; 3]) -> Quat {
+    let trace = r[0][0] + r[1][1] + r[2][2];
+    let q = if trace >= r[0][0].max(r[1][1]).max(r[2][2]) {
+        let s = 2.0 * (1.0 + trace).sqrt();
+        [s / 4.0, (r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s]
+    } else if r[0][0] >= r[1][1] && r[0][0] >= r[2][2] {
+        let s = 2.0 * (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt();
+        [(r[2][1] - r[1][2]) / s, s / 4.0, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s]
+    } else if r[1][1] >= r[2][2] {
+        let s = 2.0 * (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt();
+        [(r[0][2] - r[2][0]) / s, (r[0][1] + r[1][0]) / s, s / 4.0, (r[1][2] + r[2][1]) / s]
+    } else {
+        let s = 2.0 * (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt();
+        [(r[1][0] - r[0][1]) / s, (r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, s / 4.0]
+    };
+    if q[0] < 0.0 {
+        q.map(|v| -v)
+    } else {
+        q
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -57,5 +81,26 @@ mod tests {
         }
         let v = rotate(&from_yaw(std::f64::consts::FRAC_PI_2), [1.0, 0.0, 0.0]);
         assert!(v[0].abs() < 1e-12 && (v[1] - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn matrix_round_trip() {
+        // Rotations of every branch: near identity, and near 180 degrees about x, y and z.
+        let cases: [Quat; 6] = [
+            [1.0, 0.01, -0.02, 0.03],
+            [0.02, 1.0, 0.1, -0.05],
+            [0.03, -0.1, 1.0, 0.2],
+            [0.01, 0.2, -0.1, 1.0],
+            [0.5, -0.5, 0.5, 0.5],
+            [-0.3, 0.4, 0.7, -0.2],
+        ];
+        for q in cases {
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let want = q.map(|v| v / n * if q[0] < 0.0 { -1.0 } else { 1.0 });
+            let got = from_rotation_matrix(&rotation_matrix(&q));
+            for k in 0..4 {
+                assert!((got[k] - want[k]).abs() < 1e-12, "{q:?}: {got:?} vs {want:?}");
+            }
+        }
     }
 }

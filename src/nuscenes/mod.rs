@@ -6,6 +6,7 @@
 //! reference once, so the accessors afterwards cannot fail: a dangling token is an error naming the table,
 //! the record and the field. Records keep the table's file order (the devkit's order matters for ties).
 
+pub mod frames;
 pub mod quaternion;
 pub mod splits;
 

@@ -208,6 +208,58 @@ fn frames_submission_file() {
     let _ = std::fs::remove_dir_all(&tmp);
 }
 
+/// `--nuscenes` on the frame fixture (tests/data/nuscenes-frames, two samples of scene-0103 of mini_val):
+/// one detections file per sample and a results_nusc.json covering exactly the split (the eval reader's check).
+#[test]
+fn detect_nuscenes_split() {
+    let Some(g) = golden::Golden::open() else { return };
+    let tmp = temp_dir("nuscenes");
+    let data = root().join("tests/data/nuscenes-frames");
+    let out_dir = tmp.join("out");
+    let o = detect(&[
+        "--weights",
+        g.path.to_str().unwrap(),
+        "--prefix",
+        "weights/",
+        "--nuscenes",
+        data.to_str().unwrap(),
+        "--version",
+        "v1.0-mini",
+        "--split",
+        "mini_val",
+        "--sweeps",
+        "3",
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "detect --nuscenes failed: {}", stderr(&o));
+    for t in ["s0", "s1"] {
+        DetectionsFile::read(&out_dir.join(format!("{t}.json"))).unwrap();
+    }
+    let sub = Submission::load(&out_dir.join("results_nusc.json")).unwrap();
+    let tokens: Vec<&str> = sub.results.0.iter().map(|(t, _)| t.as_str()).collect();
+    assert_eq!(tokens, ["s0", "s1"], "scene then time order");
+    let nusc = bevdilation::nuscenes::NuScenes::load(&data, "v1.0-mini").unwrap();
+    let split = bevdilation::eval::split_sample_tokens(&nusc, "mini_val").unwrap();
+    sub.eval_boxes(&nusc, &split, true, &bevdilation::eval::DetectionConfig::cvpr_2019()).unwrap();
+
+    // A split of another version is refused, naming it.
+    let o = detect(&[
+        "--weights",
+        g.path.to_str().unwrap(),
+        "--nuscenes",
+        data.to_str().unwrap(),
+        "--version",
+        "v1.0-mini",
+        "--split",
+        "val",
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert_fails(&o, "trainval", "split of another version");
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap() {

@@ -8,12 +8,12 @@ use std::time::Instant;
 use bevdilation::bev_png::{self, BevScene};
 use bevdilation::detections::DetectionsFile;
 use bevdilation::eval::results::{Results, Submission, SubmissionBox};
-use bevdilation::eval::{evaluate_files, DetectionConfig};
+use bevdilation::eval::{evaluate_files, split_sample_tokens, DetectionConfig};
 use bevdilation::frame::FrameData;
 use bevdilation::model::detector::Detector;
 use bevdilation::model::weights::{format_table, table};
 use bevdilation::model::{Config, Weights};
-use bevdilation::nuscenes::quaternion;
+use bevdilation::nuscenes::{frames, quaternion, NuScenes, Sample};
 use bevdilation::ops::matmul::MatmulCore;
 use bevdilation::ops::self_checks;
 use bevdilation::{Error, Gpu, Result};
@@ -46,8 +46,8 @@ enum Command {
         #[arg(long, default_value = "")]
         prefix: String,
     },
-    /// Run the detector on one frame directory (--frame) or on every frame directory under a folder
-    /// (--frames) and write the detections as JSON: `{"boxes": [{"label", "label_id", "score",
+    /// Run the detector on one frame directory (--frame), on every frame directory under a folder
+    /// (--frames) or on every sample of a nuScenes split (--nuscenes) and write the detections as JSON: `{"boxes": [{"label", "label_id", "score",
     /// "center": [x, y, z_bottom], "size": [dx, dy, dz], "yaw", "velocity": [vx, vy]}, ...],
     /// "timing_ms": {...}}`, ego frame, scores descending (README.md, "The detect command"; the frame
     /// format is README.md's "Frame format").
@@ -63,12 +63,34 @@ enum Command {
         #[arg(long, default_value = "")]
         prefix: String,
         /// One frame directory (frame.json, the points file and one image per camera).
-        #[arg(long, value_name = "DIR", required_unless_present = "frames", conflicts_with = "frames")]
+        #[arg(
+            long,
+            value_name = "DIR",
+            required_unless_present_any = ["frames", "nuscenes"],
+            conflicts_with_all = ["frames", "nuscenes"]
+        )]
         frame: Option<PathBuf>,
         /// A folder of frames: every subdirectory holding a frame.json, processed in sorted order with a
         /// progress bar; needs --out-dir.
-        #[arg(long, value_name = "DIR_OF_FRAMES", requires = "out_dir")]
+        #[arg(long, value_name = "DIR_OF_FRAMES", requires = "out_dir", conflicts_with = "nuscenes")]
         frames: Option<PathBuf>,
+        /// A nuScenes dataset root (official layout: the version folder of JSON tables, samples/, sweeps/):
+        /// builds every sample of --split as the original pipeline does (the key LiDAR sweep and the --sweeps
+        /// earlier ones in the ego frame at the CAM_FRONT timestamp, the cameras with their calibration; see
+        /// `nuscenes::frames`), in scene order then time order, with a progress bar; needs --out-dir, which
+        /// receives `<sample token>.json` per sample and results_nusc.json.
+        #[arg(long, value_name = "ROOT", requires = "out_dir")]
+        nuscenes: Option<PathBuf>,
+        /// With --nuscenes: the dataset version folder, e.g. v1.0-mini or v1.0-trainval.
+        #[arg(long, default_value = "v1.0-trainval", requires = "nuscenes")]
+        version: String,
+        /// With --nuscenes: the split (train, val, test, mini_train, mini_val, ..., or a custom split of
+        /// ROOT/VERSION/splits.json).
+        #[arg(long, default_value = "val", requires = "nuscenes")]
+        split: String,
+        /// With --nuscenes: earlier LiDAR readings joined to each key sweep (the original: 10).
+        #[arg(long, default_value_t = 10, requires = "nuscenes")]
+        sweeps: usize,
         /// With --frame: the detections file to write (default: print the JSON to stdout).
         #[arg(long, value_name = "FILE", conflicts_with = "frames")]
         out: Option<PathBuf>,
@@ -281,6 +303,49 @@ fn detect_many(args: &DetectArgs, root: &Path, out_dir: &Path) -> Result<bool> {
             load: Box::new(|| FrameData::read(dir, &cfg)),
         })
         .collect();
+    run_frames(args, &cfg, sources, max_points, out_dir)
+}
+
+/// `detect --nuscenes`: every sample of the split, in scene order (as the scenes first appear in the sample
+/// table) then time order, built by `nuscenes::frames::build_frame` and run as `--frames` runs its frames.
+fn detect_nuscenes(
+    args: &DetectArgs,
+    root: &Path,
+    version: &str,
+    split: &str,
+    sweeps: usize,
+    out_dir: &Path,
+) -> Result<bool> {
+    let cfg = Config::load(&args.config)?;
+    let nusc = NuScenes::load(root, version)?;
+    let tokens = split_sample_tokens(&nusc, split)?;
+    let mut samples: Vec<&Sample> = tokens.iter().filter_map(|t| nusc.sample_by_token(t)).collect();
+    let mut scene_rank: Vec<&str> = Vec::new();
+    for s in &samples {
+        if !scene_rank.contains(&s.scene_token.as_str()) {
+            scene_rank.push(&s.scene_token);
+        }
+    }
+    samples.sort_by_key(|s| (scene_rank.iter().position(|t| *t == s.scene_token), s.timestamp));
+    let max_points = match args.max_points {
+        Some(n) => n,
+        None => {
+            let mut n = 0;
+            for s in &samples {
+                n = n.max(frames::count_points(&nusc, root, s, sweeps)?);
+            }
+            n
+        }
+    };
+    let (nusc, cfg_ref) = (&nusc, &cfg);
+    let sources = samples
+        .iter()
+        .map(|&s| FrameSource {
+            name: s.token.clone(),
+            load: Box::new(move || frames::build_frame(nusc, root, s, cfg_ref, sweeps)),
+        })
+        .collect();
+    eprintln!("{split} of {version}: {} samples", samples.len());
     run_frames(args, &cfg, sources, max_points, out_dir)
 }
 
@@ -556,12 +621,30 @@ fn main() -> ExitCode {
         Command::Devices => devices(),
         Command::Weights { config, check, prefix } => weights(&config, check.as_deref(), &prefix),
         Command::Eval { results, nuscenes, version, split, out } => eval(&results, &nuscenes, &version, &split, &out),
-        Command::Detect { config, weights, prefix, frame, frames, out, out_dir, max_points, dump, bev_png } => {
+        Command::Detect {
+            config,
+            weights,
+            prefix,
+            frame,
+            frames,
+            nuscenes,
+            version,
+            split,
+            sweeps,
+            out,
+            out_dir,
+            max_points,
+            dump,
+            bev_png,
+        } => {
             let args = DetectArgs { config, weights, prefix, max_points, dump, bev_png };
-            match (frame, frames, out_dir) {
-                (Some(dir), _, _) => detect_one(&args, &dir, out.as_deref()),
-                (None, Some(root), Some(out_dir)) => detect_many(&args, &root, &out_dir),
-                _ => Err(Error::Invalid("give --frame DIR, or --frames DIR with --out-dir".into())),
+            match (frame, frames, nuscenes, out_dir) {
+                (Some(dir), _, _, _) => detect_one(&args, &dir, out.as_deref()),
+                (None, Some(root), _, Some(out_dir)) => detect_many(&args, &root, &out_dir),
+                (None, None, Some(root), Some(out_dir)) => {
+                    detect_nuscenes(&args, &root, &version, &split, sweeps, &out_dir)
+                }
+                _ => Err(Error::Invalid("give --frame DIR, or --frames DIR or --nuscenes ROOT with --out-dir".into())),
             }
         }
         Command::Synth { config, out, frames, seed, sweeps, azimuth_steps } => {

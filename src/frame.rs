@@ -202,7 +202,7 @@ impl FrameData {
     /// Writes the frame as `dir/frame.json`, `dir/points.bin` and `dir/<camera name>.png`, creating
     /// `dir` if needed.
     pub fn write(&self, dir: &Path) -> Result<()> {
-        if self.point_features == 0 || self.points.len() % self.point_features != 0 {
+        if self.point_features == 0 || !self.points.len().is_multiple_of(self.point_features) {
             return Err(Error::Invalid(format!(
                 "frame has {} point values, not whole rows of {} features",
                 self.points.len(),

@@ -193,8 +193,8 @@ fn frames_submission_file() {
         assert!(!boxes.is_empty(), "the golden case keeps boxes");
         for (b, e) in boxes.iter().zip(&ego.boxes) {
             let p = e.center.map(f64::from);
-            for i in 0..3 {
-                let want = (0..3).map(|k| pose[i][k] * p[k]).sum::<f64>() + pose[i][3];
+            for (i, row) in pose.iter().take(3).enumerate() {
+                let want = (0..3).map(|k| row[k] * p[k]).sum::<f64>() + row[3];
                 assert!((b.translation[i] - want).abs() < 1e-6, "centre {i}: {} vs {want}", b.translation[i]);
             }
             // Width, length, height and the class, as the original's export (serde_json's default float

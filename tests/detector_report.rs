@@ -231,12 +231,13 @@ fn dump_and_bev_picture() {
     // values within the detector test's tolerance.
     let mut f = Vec::new();
     let scalars = ["lidar.points_in_range", "svdb.num_added"];
-    for name in ["lidar.voxel_coords", "svdb.coords", "lidar.encoder_bev_coords", "final.labels"].iter().chain(&scalars)
-    {
+    let exact =
+        ["lidar.voxel_coords", "svdb.coords", "lidar.encoder_bev_coords", "final.labels", "head.proposal_class"];
+    for name in exact.iter().chain(&["head.proposal_index", "head.query_cam"]).chain(&scalars) {
         let want: Vec<f32> = case.g.i32(&format!("expected/{name}")).0.iter().map(|&v| v as f32).collect();
         assert_eq!(values(name).0, want, "{name} against the golden file");
     }
-    for name in ["lidar.voxel_features", "svdb.features", "svdb.bev", "final.boxes"] {
+    for name in ["lidar.voxel_features", "svdb.features", "svdb.bev", "final.boxes", "head.query_heatmap_score"] {
         let (want, ws) = case.g.f32(&format!("expected/{name}"));
         let (got, gs) = values(name);
         assert_eq!(gs, ws, "{name} shape");

@@ -248,6 +248,11 @@ impl Detector {
         dense("head.shared_feat", &head_run.shared_feat);
         dense("head.dense_fuse_feat", &head_run.dense_fuse_feat);
         dense("head.dense_heatmap", &head_run.dense_heatmap);
+        // The proposals' class, BEV cell and camera, `[P]` each (the `[P, C]` query features are not
+        // named: the golden files hold them as `[C, P]`).
+        dense("head.proposal_class", &head_run.class);
+        dense("head.proposal_index", &head_run.cell);
+        dense("head.query_cam", &head_run.query_cam);
         let mut sparse = |name: &str, t: &Tensor, count: &Tensor, coords: &str| {
             let count = Some((count.clone(), coords.to_string()));
             named.push(Named { name: name.to_string(), tensor: t.clone(), count })
@@ -584,6 +589,12 @@ impl Detector {
         out.push(HostTensor::f32("head.scores", vec![p], all.scores.clone()));
         out.push(HostTensor::i32("head.labels", vec![p], labels(&all)));
         out.push(HostTensor::i32("head.keep", vec![p], keep.iter().map(|&k| k as i32).collect()));
+        // `head.query_heatmap_score [P]`: each proposal's heatmap score of its own class.
+        let ncls = self.cfg.num_classes();
+        let scores = gpu.download::<f32>(&self.head_run.qhs)?;
+        let class = gpu.download::<u32>(&self.head_run.class)?;
+        let own: Vec<f32> = class.iter().enumerate().map(|(i, &c)| scores[i * ncls + c as usize]).collect();
+        out.push(HostTensor::f32("head.query_heatmap_score", vec![class.len()], own));
         let det = self.read_frame(gpu, 0)?;
         let k = det.labels.len();
         out.push(HostTensor::f32("final.boxes", vec![k, 9], det.boxes.concat()));

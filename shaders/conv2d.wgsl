@@ -19,7 +19,7 @@ struct Params {
 @group(0) @binding(2) var<storage, read> x: array<f32>;
 
 fn mm_dims() -> vec4<u32> {
-    return vec4<u32>(p.cout / p.groups, p.ho * p.wo, (p.cin / p.groups) * p.kh * p.kw, p.groups);
+    return vec4<u32>(div_small(p.cout, p.groups), p.ho * p.wo, div_small(p.cin, p.groups) * p.kh * p.kw, p.groups);
 }
 
 // Weight rows are padded with zeros to a multiple of 4 (kp) so they can be read as vec4s. When WT_ROW3,
@@ -30,10 +30,10 @@ override WT_ROW3: bool = false;
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
     let d = mm_dims();
     if (WT_ROW3) {
-        let cg = p.cin / p.groups;
-        let t = k / cg;
+        let cg = div_small(p.cin, p.groups);
+        let t = div_small(k, cg);
         let ci = k - t * cg;
-        let ky = t / p.kw;
+        let ky = div_small(t, p.kw);
         let kx = t - ky * p.kw;
         let cgp = (cg + 7u) & ~7u;
         let j = (((g * d.x + m) * p.kh + ky) * cgp + ci) * 4u + kx;
@@ -52,34 +52,35 @@ fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
 }
 
 // Input value for output pixel n at tap (ky, kx) of input plane `plane`; 0 in the padding or past the end.
+// Branch-free (the index is clamped and the value selected): a data-dependent return in the operand loads
+// costs llvmpipe's subgroup core orders of magnitude (README "Measured", conv_transpose2d).
 fn tap(plane: u32, n: u32, iy0: i32, ix0: i32) -> f32 {
-    let oy = n / p.wo;
+    let oy = div_small(n, p.wo);
     let ox = n - oy * p.wo;
     let iy = i32(oy * p.sh) + iy0;
     let ix = i32(ox * p.sw) + ix0;
-    if (n >= p.ho * p.wo || iy < 0 || iy >= i32(p.h) || ix < 0 || ix >= i32(p.w)) {
-        return 0.0;
-    }
-    return x[plane + u32(iy) * p.w + u32(ix)];
+    let inside = n < p.ho * p.wo && iy >= 0 && iy < i32(p.h) && ix >= 0 && ix < i32(p.w);
+    let i = plane + u32(clamp(iy, 0, i32(p.h) - 1)) * p.w + u32(clamp(ix, 0, i32(p.w) - 1));
+    return select(0.0, x[min(i, arrayLength(&x) - 1u)], inside);
 }
 
 fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {
-    let cg = p.cin / p.groups;
-    if (k >= cg * p.kh * p.kw) {
-        return vec4<f32>(0.0);
-    }
-    let t = k / cg;
-    let ci = k - t * cg;
-    let ky = t / p.kw;
+    let cg = div_small(p.cin, p.groups);
+    let kk = cg * p.kh * p.kw;
+    let kc = min(k, kk - 1u);
+    let t = div_small(kc, cg);
+    let ci = kc - t * cg;
+    let ky = div_small(t, p.kw);
     let kx = t - ky * p.kw;
     let plane = p.x_off + (g * cg + ci) * p.h * p.w;
     let iy0 = i32(ky * p.dh) - i32(p.ph);
     let ix0 = i32(kx * p.dw) - i32(p.pw);
-    return vec4<f32>(tap(plane, n, iy0, ix0), tap(plane, n + 1u, iy0, ix0), tap(plane, n + 2u, iy0, ix0),
-                     tap(plane, n + 3u, iy0, ix0));
+    let v = vec4<f32>(tap(plane, n, iy0, ix0), tap(plane, n + 1u, iy0, ix0), tap(plane, n + 2u, iy0, ix0),
+                      tap(plane, n + 3u, iy0, ix0));
+    return select(vec4<f32>(0.0), v, k < kk);
 }
 
 fn store(g: u32, m: u32, n: u32, v: f32) {
-    let co = g * (p.cout / p.groups) + m;
+    let co = g * div_small(p.cout, p.groups) + m;
     epilogue_store(co * p.ho * p.wo + n, co, v);
 }

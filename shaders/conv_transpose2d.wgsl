@@ -10,6 +10,8 @@ struct Params {
     s: u32, x_off: u32, out_off: u32, res_off: u32,
 }
 
+override B_VEC4: bool = false;
+
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> x: array<vec4<f32>>;
@@ -31,16 +33,18 @@ fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
     return select(vec4<f32>(0.0), wt[min(i >> 2u, arrayLength(&wt) - 1u)], m < p.cout * p.s * p.s && k < kp);
 }
 
+// Branch-free like every operand load (a data-dependent return here made llvmpipe's subgroup core take
+// ~2000x longer on small maps). With B_VEC4 (host-checked: h*w and x_off multiples of 4) a column group
+// n..n+4 lies in one row of x and is read as one vec4.
 fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {
     let hw = p.h * p.w;
-    if (k >= p.cin) {
-        return vec4<f32>(0.0);
+    let ok = k < p.cin;
+    let i = p.x_off + min(k, p.cin - 1u) * hw + n;
+    if (B_VEC4) {
+        return select(vec4<f32>(0.0), x[min(i >> 2u, arrayLength(&x) - 1u)], ok && n < hw);
     }
-    let i = p.x_off + k * hw + n;
-    if ((i & 3u) == 0u && n + 3u < hw) {
-        return x[i >> 2u];
-    }
-    return vec4<f32>(x_at(i, n < hw), x_at(i + 1u, n + 1u < hw), x_at(i + 2u, n + 2u < hw), x_at(i + 3u, n + 3u < hw));
+    return vec4<f32>(x_at(i, ok && n < hw), x_at(i + 1u, ok && n + 1u < hw), x_at(i + 2u, ok && n + 2u < hw),
+                     x_at(i + 3u, ok && n + 3u < hw));
 }
 
 fn x_at(i: u32, inside: bool) -> f32 {
@@ -49,11 +53,11 @@ fn x_at(i: u32, inside: bool) -> f32 {
 
 fn store(g: u32, m: u32, n: u32, v: f32) {
     let ss = p.s * p.s;
-    let co = m / ss;
+    let co = div_small(m, ss);
     let r = m - co * ss;
-    let ky = r / p.s;
+    let ky = div_small(r, p.s);
     let kx = r - ky * p.s;
-    let iy = n / p.w;
+    let iy = div_small(n, p.w);
     let ix = n - iy * p.w;
     let wo = p.w * p.s;
     epilogue_store((co * p.h * p.s + iy * p.s + ky) * wo + ix * p.s + kx, co, v);

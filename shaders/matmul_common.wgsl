@@ -11,6 +11,22 @@
 //                                   zero (exact: the skipped products are zeros). Most parts take
 //                                   matmul_k_dense.wgsl (every step).
 
+// floor(n / d) for d > 0, by a float division and a correction each way: llvmpipe has no vector integer
+// division and runs u32 `/` as 8 scalar divisions per subgroup, which made the index arithmetic of the conv
+// loads and stores their bottleneck. Exact while n < 2^22: f32(n), f32(d) are exact and WGSL's 2.5-ulp
+// division is then within 1 of n / d. The host sets EXACT_DIV (plain `/`) when an operand's indices reach
+// 2^22 (`matmul::exact_div`).
+override EXACT_DIV: bool = false;
+
+fn div_small(n: u32, d: u32) -> u32 {
+    if (EXACT_DIV) {
+        return n / d;
+    }
+    var q = u32(max(f32(n) / f32(d), 0.0));
+    q = select(q, q - 1u, q * d > n);
+    return select(q, q + 1u, (q + 1u) * d <= n);
+}
+
 // Stores columns col..col+4 of one output row through the op part's store(), skipping what lies outside.
 fn store4(g: u32, row: u32, col: u32, v: vec4<f32>) {
     let d = mm_dims();

@@ -51,7 +51,7 @@ fn mm_k_next(g: u32, m0: u32, rows: u32, k: u32) -> u32 {
     for (var j = m0 / 64u; j < end; j++) {
         mask |= nbr[p.masks_off + j];
     }
-    let t = k / p.cin;
+    let t = div_small(k, p.cin);
     let rest = mask >> t;
     if (rest == 0u) {
         return kk;
@@ -60,7 +60,7 @@ fn mm_k_next(g: u32, m0: u32, rows: u32, k: u32) -> u32 {
 }
 
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
-    let t = min(k / p.cin, p.kvol - 1u);
+    let t = min(div_small(k, p.cin), p.kvol - 1u);
     let j = neighbour(m, t);
     let i = p.x_off + j * p.cin + (k - t * p.cin);
     let v = x[min(i >> 2u, arrayLength(&x) - 1u)][i & 3u];
@@ -68,7 +68,7 @@ fn load_a(g: u32, m: u32, k: u32) -> f32 {
 }
 
 fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
-    let t = min(k / p.cin, p.kvol - 1u);
+    let t = min(div_small(k, p.cin), p.kvol - 1u);
     let j = neighbour(m, t);
     let i = (p.x_off + j * p.cin + (k - t * p.cin)) >> 2u;
     let v = x[min(i, arrayLength(&x) - 1u)];

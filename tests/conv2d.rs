@@ -150,6 +150,31 @@ fn portable_fallback_without_subgroups() {
     }
 }
 
+/// The path each shape takes (the labels name it): few output channels take the direct kernel only when
+/// grouped or with short dot products; the rest the implicit GEMM / row3 kernel.
+#[test]
+fn few_output_channels_pick_the_direct_kernel_only_when_grouped_or_short() {
+    let gpu = gpu();
+    let sq = Conv2dDesc::square;
+    for (d, hw, direct) in [
+        (sq(32, 10, 3, 1, 1), 8, false), // the head's heatmap conv (256 -> 10 in nuScenes)
+        (sq(3, 3, 1, 1, 0), 8, true),    // image normalisation: 3 terms
+        (Conv2dDesc { groups: 8, ..sq(8, 8, 3, 1, 1) }, 8, true),
+    ] {
+        let mut rng = Rng::new(77);
+        let wt = rng.vec(d.cout * d.cin / d.groups * d.kernel[0] * d.kernel[1], -1.0, 1.0);
+        let conv = Conv2d::new(gpu, d, &wt, None).unwrap();
+        let x = gpu.zeros(&[d.cin, hw, hw], DType::F32).unwrap();
+        let out = gpu.zeros(&[d.cout, hw, hw], DType::F32).unwrap();
+        let label = conv.kernel(gpu, &x, &out, &Epilogue::default()).unwrap().label;
+        assert_eq!(label.starts_with("conv2d_direct"), direct, "{d:?}: {label}");
+    }
+    // The heatmap-like shape's values on every core.
+    for core in MatmulCore::available(gpu) {
+        check(sq(32, 10, 3, 1, 1), 9, 12, Some(core), 321);
+    }
+}
+
 #[test]
 fn depthwise_and_small_groups_use_the_direct_kernel() {
     for (d, h, w) in [
@@ -207,10 +232,17 @@ fn conv_transpose_kernel_equals_stride() {
     let mut seed = 400;
     for core in MatmulCore::available(gpu) {
         // The decoders' x2 and x4 upsampling, odd sizes, a 1x1 map, a channel count not a multiple of 4,
-        // 128 and 256 product rows (cout * s * s: the subgroup core's tall tiles).
-        for (cin, cout, s, h, w) in
-            [(16, 8, 2, 5, 7), (10, 6, 4, 3, 3), (7, 5, 2, 1, 1), (33, 70, 1, 4, 5), (8, 32, 2, 3, 3), (8, 64, 2, 3, 3)]
-        {
+        // 128 and 256 product rows (cout * s * s: the subgroup core's tall tiles), maps whose h * w is a
+        // multiple of 4 (x read as vec4s) and ones whose is not.
+        for (cin, cout, s, h, w) in [
+            (16, 8, 2, 5, 7),
+            (10, 6, 4, 3, 3),
+            (7, 5, 2, 1, 1),
+            (33, 70, 1, 4, 5),
+            (8, 32, 2, 3, 3),
+            (8, 64, 2, 3, 3),
+            (12, 32, 2, 4, 6),
+        ] {
             seed += 1;
             let mut rng = Rng::new(seed);
             let x = rng.vec(cin * h * w, -1.0, 1.0);
@@ -232,4 +264,30 @@ fn conv_transpose_kernel_equals_stride() {
         }
     }
     assert!(ConvTranspose2d::new(gpu, 2, 2, 2, &[0.0; 7], None).is_err());
+}
+
+/// A map of 2^22 pixels and more: the operand's index division switches from the float form (exact
+/// below 2^22) to integer division (`EXACT_DIV`); and an input at an element offset that is not a
+/// multiple of 4 (x read element by element).
+#[test]
+fn conv_transpose_large_maps_and_unaligned_inputs() {
+    use bevdilation::ops::conv_transpose2d::ConvTranspose2d;
+    use bevdilation::reference::conv_transpose2d::conv_transpose2d;
+    let gpu = gpu();
+    for core in MatmulCore::available(gpu) {
+        for (cin, cout, s, h, w, off) in [(2, 1, 1, 2048, 2049, 0), (6, 8, 2, 4, 8, 3)] {
+            let mut rng = Rng::new(h as u64 + off as u64);
+            let x = rng.vec(cin * h * w, -1.0, 1.0);
+            let wt = rng.vec(cin * cout * s * s, -1.0, 1.0);
+            let mut padded = vec![9.0; off];
+            padded.extend(&x);
+            let buf = gpu.upload(&padded, &[padded.len()]).unwrap();
+            let xt = buf.view(off, &[cin, h, w]).unwrap();
+            let de = ConvTranspose2d::new(gpu, cin, cout, s, &wt, None).unwrap().with_core(core);
+            let out = gpu.zeros(&[cout, h * s, w * s], DType::F32).unwrap();
+            gpu.run(&[&de.kernel(gpu, &xt, &out, &Epilogue::default()).unwrap()]).unwrap();
+            let want = conv_transpose2d(&x, cin, h, w, &wt, cout, s, None);
+            assert_close(gpu, &out, &want, tolerance(cin), &format!("{core:?} deconv {h}x{w} at offset {off}"));
+        }
+    }
 }

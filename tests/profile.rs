@@ -7,7 +7,7 @@ mod common;
 use std::path::PathBuf;
 
 use bevdilation::model::detector::{Detector, DetectorOptions};
-use bevdilation::model::profile::{Profile, Stage, SyntheticFrame};
+use bevdilation::model::profile::{KernelTable, Profile, Stage, SyntheticFrame};
 use bevdilation::model::weights::table;
 use bevdilation::model::{Config, Weights};
 use common::gpu;
@@ -143,6 +143,18 @@ fn tiny_profile_has_every_stage_one_sync_and_counted_flops() {
     want += 2 * fpn * fpn * 9 * h0 * w0;
     want *= cam.names.len();
     assert_eq!(p.stages[Stage::Fpn as usize].flops, want as u64, "FPN FLOPs");
+
+    // The per-kernel table (`bench --kernels`): every kernel of the frame once, grouped by stage and label,
+    // the stages' FLOPs, largest time first.
+    let table = KernelTable::measure(gpu, &detector).unwrap();
+    assert_eq!(table.rows.iter().map(|r| r.calls).sum::<usize>(), detector.kernels().len());
+    for stage in Stage::ALL {
+        let f: u64 = table.rows.iter().filter(|r| r.stage == stage).map(|r| r.flops).sum();
+        assert_eq!(f, p.stages[stage as usize].flops, "{stage:?} FLOPs in the kernel table");
+    }
+    assert!(table.rows.windows(2).all(|w| w[0].gpu_ms >= w[1].gpu_ms), "sorted by time");
+    let shown = table.display(5);
+    assert_eq!(shown.lines().count(), 2 + 5, "{shown}");
 
     // With shared activations (what `bench` runs, on a device of its own): the same FLOPs (the
     // data-dependent ones read row counts after the frame), detections and report, in less memory.

@@ -12,7 +12,7 @@ use bevdilation::eval::{evaluate_files, split_sample_tokens, DetectionConfig};
 use bevdilation::frame::FrameData;
 use bevdilation::model::corruption::{Corruption, DepthNoise, DepthNoiseMode, MisalignNoise, Misalignment};
 use bevdilation::model::detector::{Detector, DetectorOptions};
-use bevdilation::model::profile::{Profile, SyntheticFrame};
+use bevdilation::model::profile::{gemm_gflops, KernelTable, Profile, SyntheticFrame};
 use bevdilation::model::weights::{format_table, table};
 use bevdilation::model::{Config, Weights};
 use bevdilation::nuscenes::{frames, quaternion, NuScenes, Sample};
@@ -225,6 +225,13 @@ enum Command {
         /// Also print the storage memory by stage (scope), at the peak, and the 15 largest buffers.
         #[arg(long)]
         memory: bool,
+        /// Also print the N kernels (by stage and label) that take the most GPU time: one more frame,
+        /// each kernel in its own pass between timestamps.
+        #[arg(long, value_name = "N")]
+        kernels: Option<usize>,
+        /// Skip the same-process GEMM 1024^3 whose rate the "of GEMM" columns divide by.
+        #[arg(long)]
+        no_gemm: bool,
     },
 }
 
@@ -738,15 +745,19 @@ fn synth(config: &Path, out: &Path, frames: usize, seed: u64, sweeps: usize, azi
     Ok(true)
 }
 
-fn bench(
-    config: &Path,
-    weights: Option<&Path>,
+/// What `bench` measures besides the stage profile.
+struct BenchOptions {
     frames: usize,
     warmup: usize,
     points: usize,
     depth_noise: Option<DepthNoiseArg>,
     memory: bool,
-) -> Result<bool> {
+    kernels: Option<usize>,
+    gemm: bool,
+}
+
+fn bench(config: &Path, weights: Option<&Path>, opts: &BenchOptions) -> Result<bool> {
+    let &BenchOptions { frames, warmup, points, depth_noise, memory, kernels, gemm } = opts;
     let t = std::time::Instant::now();
     let cfg = Config::load(config)?;
     let w = match weights {
@@ -772,8 +783,16 @@ fn bench(
         detector.kernels().len()
     );
     if frames > 0 {
-        let profile = Profile::measure(&gpu, &detector, &input.frame(), warmup, frames)?;
+        let mut profile = Profile::measure(&gpu, &detector, &input.frame(), warmup, frames)?;
+        // The denominator of the utilisation columns, measured here so the ratios share one run.
+        let gemm_rate = if gemm { Some(gemm_gflops(&gpu, 1024, 5)?) } else { None };
+        profile.gemm_gflops = gemm_rate;
         println!("{profile}");
+        if let Some(n) = kernels {
+            let mut table = KernelTable::measure(&gpu, &detector)?;
+            table.gemm_gflops = gemm_rate;
+            print!("{}", table.display(n));
+        }
     }
     if memory {
         if let Some(p) = detector.pool_summary() {
@@ -1023,8 +1042,9 @@ fn main() -> ExitCode {
         Command::Synth { config, out, frames, seed, sweeps, azimuth_steps } => {
             synth(&config, &out, frames, seed, sweeps, azimuth_steps)
         }
-        Command::Bench { config, weights, frames, warmup, points, depth_noise, memory } => {
-            bench(&config, weights.as_deref(), frames, warmup, points, depth_noise, memory)
+        Command::Bench { config, weights, frames, warmup, points, depth_noise, memory, kernels, no_gemm } => {
+            let opts = BenchOptions { frames, warmup, points, depth_noise, memory, kernels, gemm: !no_gemm };
+            bench(&config, weights.as_deref(), &opts)
         }
     };
     match result {

@@ -145,6 +145,9 @@ pub struct Profile {
     pub detections: usize,
     /// What the last frame lost (points out of range or non-finite, voxels or sites over capacity).
     pub report: FrameReport,
+    /// The engine's own GEMM rate in the same process ([`gemm_gflops`], set by the caller): with it
+    /// each stage's GFLOP/s is also shown as a share of it (model FLOP utilisation).
+    pub gemm_gflops: Option<f64>,
 }
 
 impl Profile {
@@ -216,6 +219,7 @@ impl Profile {
             live_bytes: c.live_bytes,
             detections,
             report,
+            gemm_gflops: None,
         })
     }
 
@@ -240,21 +244,35 @@ impl fmt::Display for Profile {
         )?;
         let clock = if self.timestamps { "GPU timestamps" } else { "host clock per stage (no TIMESTAMP_QUERY)" };
         writeln!(f, "stage times: {clock}")?;
+        if let Some(g) = self.gemm_gflops {
+            writeln!(f, "of GEMM: GFLOP/s over the engine's own GEMM 1024^3 in this process, {g:.2} GFLOP/s")?;
+        }
+        let of_gemm = |gflops: f64, flops: u64| match self.gemm_gflops {
+            Some(g) if flops > 0 => format!("{:>7.0}%", 100.0 * gflops / g),
+            _ => String::new(),
+        };
         writeln!(
             f,
-            "{:<16} {:>8} {:>11} {:>7} {:>12} {:>9}",
-            "stage", "kernels", "GPU ms", "share", "GFLOP", "GFLOP/s"
+            "{:<16} {:>8} {:>11} {:>7} {:>12} {:>9}{}",
+            "stage",
+            "kernels",
+            "GPU ms",
+            "share",
+            "GFLOP",
+            "GFLOP/s",
+            if self.gemm_gflops.is_some() { "  of GEMM" } else { "" }
         )?;
         for s in &self.stages {
             writeln!(
                 f,
-                "{:<16} {:>8} {:>11.2} {:>6.1}% {:>12.3} {:>9.2}",
+                "{:<16} {:>8} {:>11.2} {:>6.1}% {:>12.3} {:>9.2}{}",
                 s.stage.name(),
                 s.kernels,
                 s.gpu_ms,
                 100.0 * s.share,
                 s.flops as f64 * 1e-9,
-                s.gflops()
+                s.gflops(),
+                of_gemm(s.gflops(), s.flops)
             )?;
         }
         let total = self.gpu_ms();
@@ -262,13 +280,14 @@ impl fmt::Display for Profile {
         let kernels: usize = self.stages.iter().map(|s| s.kernels).sum();
         writeln!(
             f,
-            "{:<16} {:>8} {:>11.2} {:>6.1}% {:>12.3} {:>9.2}",
+            "{:<16} {:>8} {:>11.2} {:>6.1}% {:>12.3} {:>9.2}{}",
             "total",
             kernels,
             total,
             100.0,
             self.flops() as f64 * 1e-9,
-            gflops
+            gflops,
+            of_gemm(gflops, self.flops())
         )?;
         writeln!(f, "wall time per frame: {:.1} ms ({:.3} frames/s)", self.wall_ms, self.fps())?;
         writeln!(
@@ -290,6 +309,116 @@ impl fmt::Display for Profile {
             write!(f, "frame report: {}", lost.join("; "))
         }
     }
+}
+
+/// One kind of kernel of a frame (its stage and label, which names the op and its shape) in a
+/// [`KernelTable`]: the calls per frame and their summed GPU time and FLOPs.
+#[derive(Clone, Debug)]
+pub struct KernelRow {
+    pub stage: Stage,
+    pub label: String,
+    pub calls: usize,
+    pub gpu_ms: f64,
+    pub flops: u64,
+}
+
+/// Where a frame's GPU time goes, kernel by kernel (`bevdilation bench --kernels N`): every kernel
+/// of the frame run once more in order (the frame's inputs are still on the GPU, so it recomputes the
+/// same frame), each in its own pass between timestamps, grouped by stage and label.
+#[derive(Clone, Debug)]
+pub struct KernelTable {
+    /// By GPU time, largest first.
+    pub rows: Vec<KernelRow>,
+    /// Summed GPU ms of every kernel (more than the stage total of [`Profile`]: a pass per kernel).
+    pub total_ms: f64,
+    /// The engine's own GEMM rate measured in the same process ([`gemm_gflops`]), for the ratio column.
+    pub gemm_gflops: Option<f64>,
+}
+
+impl KernelTable {
+    /// Profiles the kernels of `detector`'s last frame (run [`Detector::detect`] first).
+    pub fn measure(gpu: &Gpu, detector: &Detector) -> Result<KernelTable> {
+        let stages = detector.stages();
+        let kernels: Vec<&Kernel> = stages.iter().flat_map(|(_, ks)| ks.iter().copied()).collect();
+        let times = gpu.run_profiled(&kernels)?;
+        let mut rows: Vec<KernelRow> = Vec::new();
+        let mut at = std::collections::HashMap::new();
+        let mut i = 0;
+        for (stage, ks) in &stages {
+            for k in ks {
+                let t = &times[i];
+                i += 1;
+                let flops = kernel_flops(gpu, k)?;
+                let j = *at.entry((*stage, k.label.clone())).or_insert_with(|| {
+                    rows.push(KernelRow { stage: *stage, label: k.label.clone(), calls: 0, gpu_ms: 0.0, flops: 0 });
+                    rows.len() - 1
+                });
+                rows[j].calls += 1;
+                rows[j].gpu_ms += t.ms;
+                rows[j].flops += flops;
+            }
+        }
+        rows.sort_by(|a, b| b.gpu_ms.total_cmp(&a.gpu_ms));
+        let total_ms = rows.iter().map(|r| r.gpu_ms).sum();
+        Ok(KernelTable { rows, total_ms, gemm_gflops: None })
+    }
+
+    /// Prints the `n` rows with the most GPU time.
+    pub fn display(&self, n: usize) -> String {
+        let mut out = format!(
+            "kernels by GPU time (each in its own pass; {:.1} ms in all){}\n",
+            self.total_ms,
+            match self.gemm_gflops {
+                Some(g) => format!("; \"of GEMM\" = GFLOP/s / the engine's GEMM 1024^3 ({g:.2} GFLOP/s)"),
+                None => String::new(),
+            }
+        );
+        out += &format!(
+            "{:<15} {:<58} {:>5} {:>10} {:>6} {:>9} {:>8} {:>7}\n",
+            "stage", "kernel", "calls", "GPU ms", "share", "GFLOP", "GFLOP/s", "of GEMM"
+        );
+        for r in self.rows.iter().take(n) {
+            let gflops = if r.gpu_ms > 0.0 { r.flops as f64 / (r.gpu_ms * 1e6) } else { 0.0 };
+            let of_gemm = match self.gemm_gflops {
+                Some(g) if r.flops > 0 => format!("{:.0}%", 100.0 * gflops / g),
+                _ => String::new(),
+            };
+            let label = match r.label.chars().count() {
+                n if n > 58 => format!("{}...", r.label.chars().take(55).collect::<String>()),
+                _ => r.label.clone(),
+            };
+            out += &format!(
+                "{:<15} {:<58} {:>5} {:>10.2} {:>5.1}% {:>9.3} {:>8.2} {:>7}\n",
+                r.stage.name(),
+                label,
+                r.calls,
+                r.gpu_ms,
+                100.0 * r.gpu_ms / self.total_ms.max(1e-9),
+                r.flops as f64 * 1e-9,
+                gflops,
+                of_gemm
+            );
+        }
+        out
+    }
+}
+
+/// The engine's GEMM rate on this adapter, `n x n x n` on the default core, the median of `reps`
+/// runs (GPU timestamps where the adapter has them, else host time around a lone submission): the
+/// denominator of the model FLOP utilisation that `bench` prints beside the stages.
+pub fn gemm_gflops(gpu: &Gpu, n: usize, reps: usize) -> Result<f64> {
+    use crate::gpu::DType;
+    use crate::ops::gemm::{gemm, GemmDesc};
+    use crate::ops::matmul::Epilogue;
+    let mut rng = Rng::new(n as u64);
+    let a = gpu.upload(&rng.vec(n * n, -1.0, 1.0), &[n, n])?;
+    let b = gpu.upload(&rng.vec(n * n, -1.0, 1.0), &[n, n])?;
+    let c = gpu.zeros(&[n, n], DType::F32)?;
+    let k = gemm(gpu, &a, &b, &c, &GemmDesc::default(), &Epilogue::default())?;
+    gpu.run(&[&k])?; // compiles and warms the pipeline
+    let mut ms: Vec<f64> = (0..reps.max(1)).map(|_| Ok(gpu.run_profiled(&[&k])?[0].ms)).collect::<Result<_>>()?;
+    ms.sort_by(f64::total_cmp);
+    Ok(2.0 * (n * n * n) as f64 / (ms[ms.len() / 2] * 1e6))
 }
 
 /// The nuScenes-like rig of the synthetic scenes ([`crate::synth::rig`]: nuScenes' mounting positions,

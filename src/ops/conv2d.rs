@@ -6,7 +6,7 @@
 //! with stride 1 and no padding run as a plain GEMM (`ops::gemm`, B read as vec4s).
 
 use super::gemm::{gemm, ChannelAxis, GemmDesc};
-use super::matmul::{epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE};
+use super::matmul::{epilogue_kernel, exact_div, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor, ACTIVATION};
@@ -19,7 +19,11 @@ pub const DIRECT_SHADER: Shader =
 pub const ROW3_SHADER: Shader =
     Shader { name: "conv2d_row3", parts: &[ACTIVATION, EPILOGUE, include_str!("../../shaders/conv2d_row3.wgsl")] };
 
-/// Groups with fewer output channels than this use the direct kernel.
+/// Groups with fewer output channels than this use the direct kernel, when they are grouped
+/// (depthwise) or their dot products are this short (the 1x1 image normalisation, 3 terms). Others take
+/// the implicit GEMM even with few output channels: for the head's 10-class heatmap conv (256->10 3x3
+/// at 180x180, 2304 terms) its idle tile rows cost ~10x less than the direct kernel's scalar loop
+/// (README "Measured").
 const DIRECT_BELOW: usize = 16;
 
 /// The geometry of a convolution (PyTorch's `Conv2d` arguments; `[height, width]` pairs).
@@ -130,7 +134,8 @@ impl Conv2d {
                 ),
             );
         }
-        let layout = if desc.cout / desc.groups < DIRECT_BELOW {
+        let short = cg * kh * kw < DIRECT_BELOW;
+        let layout = if desc.cout / desc.groups < DIRECT_BELOW && (desc.groups > 1 || short) {
             Layout::Direct
         } else if core == MatmulCore::Subgroup && desc.is_row3() {
             Layout::Row3
@@ -275,7 +280,11 @@ impl Conv2d {
             n: ho * wo,
             groups: d.groups,
             channels: d.cout,
-            constants: vec![("A_VEC4", !row3 as u32 as f64), ("WT_ROW3", row3 as u32 as f64)],
+            constants: vec![
+                ("A_VEC4", !row3 as u32 as f64),
+                ("WT_ROW3", row3 as u32 as f64),
+                exact_div((ho * wo).max(d.cin * d.kernel[0] * d.kernel[1]).max(d.cout)),
+            ],
             params,
         }
         .kernel(gpu, &self.weight, x, out, &epi)

@@ -1,7 +1,7 @@
 //! ConvTranspose2d with kernel = stride and no padding (the BEV decoders), as a GEMM on the matmul
 //! cores (`shaders/conv_transpose2d.wgsl`) with the fused epilogue.
 
-use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
+use super::matmul::{exact_div, idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
@@ -89,7 +89,12 @@ impl ConvTranspose2d {
             n: h * w,
             groups: 1,
             channels: self.cout,
-            constants: vec![("A_VEC4", 1.0)],
+            // x's column groups are whole vec4s when its rows and offset are.
+            constants: vec![
+                ("A_VEC4", 1.0),
+                ("B_VEC4", ((h * w).is_multiple_of(4) && x.offset().is_multiple_of(4)) as u32 as f64),
+                exact_div((h * w).max(self.cout * s * s)),
+            ],
             params,
         }
         .kernel(gpu, &self.weight, x, out, &epi)

@@ -301,6 +301,12 @@ pub(crate) fn epilogue_kernel_with(
     gpu.kernel(label, pipeline, params, &tensors, grid)
 }
 
+/// The `EXACT_DIV` constant of the operand parts that divide indices with `div_small`
+/// (matmul_common.wgsl): its float division is exact below 2^22, so larger indices take the plain `/`.
+pub(crate) fn exact_div(largest_dividend: usize) -> (&'static str, f64) {
+    ("EXACT_DIV", (largest_dividend >= 1 << 22) as u32 as f64)
+}
+
 /// u32 params must hold every index: reject tensors past 2^32 elements.
 pub(crate) fn idx(op: &'static str, v: usize) -> Result<u32> {
     u32::try_from(v).map_err(|_| Error::Shape { op, msg: format!("{v} does not fit the shader's 32-bit indices") })

@@ -27,7 +27,7 @@
 use super::batch_norm::BatchNorm;
 use super::compact::Compact;
 use super::hash_table::HashTable;
-use super::matmul::{epilogue_kernel_with, idx, transpose_padded, Epilogue, MatmulCore, MatmulShaders};
+use super::matmul::{epilogue_kernel_with, exact_div, idx, transpose_padded, Epilogue, MatmulCore, MatmulShaders};
 use super::radix_sort::RadixSort;
 use super::scan::CountSource;
 use super::{run_check, Check, Count, Passes};
@@ -566,7 +566,11 @@ impl SparseConv3d {
             OP,
             label,
             SHADERS.get(self.core),
-            vec![("A_VEC4", vec4 as u32 as f64), ("SKIP_TAPS", plan.is_some() as u32 as f64)],
+            vec![
+                ("A_VEC4", vec4 as u32 as f64),
+                ("SKIP_TAPS", plan.is_some() as u32 as f64),
+                exact_div(self.desc.kvol() * self.cin),
+            ],
             &params,
             [x, &self.weight, out],
             &epi,

@@ -5,6 +5,7 @@
 // k = (ky*kw + kx)*cg + ci. The weight is stored [cout, kh*kw*cg padded to a multiple of 4] (permuted
 // from PyTorch's [cout, cg, kh, kw] at load) so A rows are contiguous vec4s; B is gathered from the image.
 // Single image (batch 1): x at x_off as [cin, h, w], out at out_off as [cout, ho, wo].
+// The weight is f32 words, or packed halves when WT_F16 (packed_weights.wgsl); indices count elements.
 
 struct Params {
     cin: u32, h: u32, w: u32, cout: u32,
@@ -15,7 +16,7 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read> wt: array<vec4<u32>>;
 @group(0) @binding(2) var<storage, read> x: array<f32>;
 
 fn mm_dims() -> vec4<u32> {
@@ -26,6 +27,13 @@ fn mm_dims() -> vec4<u32> {
 // the weight is in conv2d_row3.wgsl's layout instead ([cout, kh, cgp, 4]: tap kx in lane kx of a vec4, cg
 // padded to cgp = a multiple of 8) and is read one value at a time (A_VEC4 off).
 override WT_ROW3: bool = false;
+override WT_F16: bool = false;
+
+// Weight element i (clamped into the binding: callers mask what lies outside).
+fn wt_at(i: u32) -> f32 {
+    let v = min(packed_vec(i, WT_F16), arrayLength(&wt) - 1u);
+    return packed_value(wt[v][packed_lane(i, WT_F16)], i, WT_F16);
+}
 
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
     let d = mm_dims();
@@ -37,18 +45,19 @@ fn load_a(g: u32, m: u32, k: u32) -> f32 {
         let kx = t - ky * p.kw;
         let cgp = (cg + 7u) & ~7u;
         let j = (((g * d.x + m) * p.kh + ky) * cgp + ci) * 4u + kx;
-        return select(0.0, wt[min(j >> 2u, arrayLength(&wt) - 1u)][j & 3u], m < d.x && k < d.z);
+        return select(0.0, wt_at(j), m < d.x && k < d.z);
     }
     let kp = (d.z + 3u) & ~3u;
     let i = (g * d.x + m) * kp + k;
-    return select(0.0, wt[min(i >> 2u, arrayLength(&wt) - 1u)][i & 3u], m < d.x && k < kp);
+    return select(0.0, wt_at(i), m < d.x && k < kp);
 }
 
 fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
     let d = mm_dims();
     let kp = (d.z + 3u) & ~3u;
     let i = (g * d.x + m) * kp + k;
-    return select(vec4<f32>(0.0), wt[min(i >> 2u, arrayLength(&wt) - 1u)], m < d.x && k < kp);
+    let v = packed_value4(wt[min(packed_vec(i, WT_F16), arrayLength(&wt) - 1u)], i, WT_F16);
+    return select(vec4<f32>(0.0), v, m < d.x && k < kp);
 }
 
 // Input value for output pixel n at tap (ky, kx) of input plane `plane`; 0 in the padding or past the end.

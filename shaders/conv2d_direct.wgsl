@@ -14,7 +14,15 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> wt: array<f32>;
+@group(0) @binding(1) var<storage, read> wt: array<vec4<u32>>;
+
+// The weight is f32 words, or packed halves when WT_F16 (packed_weights.wgsl).
+override WT_F16: bool = false;
+
+fn wt_at(i: u32) -> f32 {
+    let v = min(packed_vec(i, WT_F16), arrayLength(&wt) - 1u);
+    return packed_value(wt[v][packed_lane(i, WT_F16)], i, WT_F16);
+}
 @group(0) @binding(2) var<storage, read> x: array<f32>;
 
 @compute @workgroup_size(256)
@@ -43,7 +51,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             for (var kx = 0u; kx < p.kw; kx++) {
                 let ix = i32(ox * p.sw + kx * p.dw) - i32(p.pw);
                 if (ix >= 0 && ix < i32(p.w)) {
-                    acc += wt[wrow + ky * p.kw + kx] * x[plane + u32(iy) * p.w + u32(ix)];
+                    acc += wt_at(wrow + ky * p.kw + kx) * x[plane + u32(iy) * p.w + u32(ix)];
                 }
             }
         }

@@ -3,7 +3,7 @@
 // out[co, iy*s + ky, ix*s + kx] = sum over ci of w[ci, co, ky, kx] * x[ci, iy, ix], then the epilogue (channel co).
 // GEMM view: rows m = (co, ky, kx) (M = cout*s*s), columns n = iy*w + ix, k = ci. The weight is stored
 // [cout*s*s, cin padded to a multiple of 4] (transposed from PyTorch's [cin, cout, s, s] at load); x at x_off as [cin, h, w];
-// out at out_off as [cout, h*s, w*s].
+// out at out_off as [cout, h*s, w*s]. The weight is f32 words, or packed halves when WT_F16 (packed_weights.wgsl).
 
 struct Params {
     cin: u32, h: u32, w: u32, cout: u32,
@@ -11,24 +11,28 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read> wt: array<vec4<u32>>;
 @group(0) @binding(2) var<storage, read> x: array<vec4<f32>>;
 
 fn mm_dims() -> vec4<u32> {
     return vec4<u32>(p.cout * p.s * p.s, p.h * p.w, p.cin, 1u);
 }
 
+override WT_F16: bool = false;
+
 // Weight rows are padded with zeros to a multiple of 4 (kp) so they can be read as vec4s.
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
     let kp = (p.cin + 3u) & ~3u;
     let i = m * kp + k;
-    return select(0.0, wt[min(i >> 2u, arrayLength(&wt) - 1u)][i & 3u], m < p.cout * p.s * p.s && k < kp);
+    let word = wt[min(packed_vec(i, WT_F16), arrayLength(&wt) - 1u)][packed_lane(i, WT_F16)];
+    return select(0.0, packed_value(word, i, WT_F16), m < p.cout * p.s * p.s && k < kp);
 }
 
 fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
     let kp = (p.cin + 3u) & ~3u;
     let i = m * kp + k;
-    return select(vec4<f32>(0.0), wt[min(i >> 2u, arrayLength(&wt) - 1u)], m < p.cout * p.s * p.s && k < kp);
+    let v = packed_value4(wt[min(packed_vec(i, WT_F16), arrayLength(&wt) - 1u)], i, WT_F16);
+    return select(vec4<f32>(0.0), v, m < p.cout * p.s * p.s && k < kp);
 }
 
 fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {

@@ -22,10 +22,12 @@ struct Params {
 }
 
 override SKIP_TAPS: bool = false;
+// The weight is f32 words, or packed halves when WT_F16 (packed_weights.wgsl).
+override WT_F16: bool = false;
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> wt: array<vec4<u32>>;
 @group(0) @binding(8) var<storage, read> nbr: array<u32>;
 @group(0) @binding(9) var<storage, read> count: array<u32>;
 
@@ -76,8 +78,9 @@ fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
 }
 
 fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {
-    let i = (k * p.coutp + n) >> 2u;
-    return select(vec4<f32>(0.0), wt[min(i, arrayLength(&wt) - 1u)], k < p.kvol * p.cin && n < p.coutp);
+    let i = k * p.coutp + n;
+    let v = packed_value4(wt[min(packed_vec(i, WT_F16), arrayLength(&wt) - 1u)], i, WT_F16);
+    return select(vec4<f32>(0.0), v, k < p.kvol * p.cin && n < p.coutp);
 }
 
 fn store(g: u32, m: u32, n: u32, v: f32) {

@@ -42,7 +42,9 @@ struct Params {{
 }}
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read> wt: array<vec4<u32>>;
+// The weight is f32 words, or packed halves when WT_F16 (packed_weights.wgsl).
+override WT_F16: bool = false;
 @group(0) @binding(2) var<storage, read> x: array<vec4<f32>>;
 
 struct Taps {{
@@ -53,7 +55,8 @@ struct Taps {{
 
 // Weights (tap vec4) of output channel row m (within the group) at pair q = ky * cgp + ci.
 fn load_w(m: u32, q: u32) -> vec4<f32> {{
-    return wt[min(m * p.kh * cgp() + q, arrayLength(&wt) - 1u)];
+    let i = (m * p.kh * cgp() + q) * 4u;
+    return packed_value4(wt[min(packed_vec(i, WT_F16), arrayLength(&wt) - 1u)], i, WT_F16);
 }}
 
 fn cgp() -> u32 {{

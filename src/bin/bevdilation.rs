@@ -133,6 +133,11 @@ enum Command {
         /// SVDB-dilated cells and the boxes with headings, coloured by class.
         #[arg(long, value_name = "FILE", conflicts_with = "frames")]
         bev_png: Option<PathBuf>,
+        /// Store the weights of the matrix products (Linear, conv2d, conv_transpose2d, sparse conv) as f16:
+        /// half their memory, f32 arithmetic, each weight rounded to 11 significant bits. Biases, norms
+        /// and small tensors stay f32.
+        #[arg(long)]
+        f16_weights: bool,
         #[command(flatten)]
         corruption: CorruptionArgs,
     },
@@ -225,6 +230,11 @@ enum Command {
         /// Also print the storage memory by stage (scope), at the peak, and the 15 largest buffers.
         #[arg(long)]
         memory: bool,
+        /// Store the weights of the matrix products (Linear, conv2d, conv_transpose2d, sparse conv) as f16:
+        /// half their memory, f32 arithmetic, each weight rounded to 11 significant bits. Biases, norms
+        /// and small tensors stay f32.
+        #[arg(long)]
+        f16_weights: bool,
     },
 }
 
@@ -313,6 +323,7 @@ struct DetectArgs {
     max_points: Option<usize>,
     dump: Option<PathBuf>,
     bev_png: Option<PathBuf>,
+    f16_weights: bool,
     corruption: Option<Corruption>,
 }
 
@@ -357,7 +368,7 @@ impl Session {
         let placeholder = Detector::rig_for(&cfg, first)?;
         // The debugging outputs read the frame's intermediates back: they need unshared buffers.
         let share_activations = args.dump.is_none() && args.bev_png.is_none();
-        let options = DetectorOptions { share_activations, fill_shared: None };
+        let options = DetectorOptions { share_activations, fill_shared: None, weights_f16: args.f16_weights };
         let mut detector = Detector::with_options(&gpu, cfg, &weights, placeholder, max_points.max(1), options)?;
         if let Some(c) = &args.corruption {
             detector.set_corruption(&gpu, Some(*c))?;
@@ -738,6 +749,7 @@ fn synth(config: &Path, out: &Path, frames: usize, seed: u64, sweeps: usize, azi
     Ok(true)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn bench(
     config: &Path,
     weights: Option<&Path>,
@@ -746,6 +758,7 @@ fn bench(
     points: usize,
     depth_noise: Option<DepthNoiseArg>,
     memory: bool,
+    f16_weights: bool,
 ) -> Result<bool> {
     let t = std::time::Instant::now();
     let cfg = Config::load(config)?;
@@ -758,7 +771,11 @@ fn bench(
     };
     let input = SyntheticFrame::new(&cfg, points, 1)?;
     let gpu = Gpu::new()?;
-    let mut detector = Detector::with_options(&gpu, cfg, &w, input.rig()?, points, DetectorOptions::SHARED)?;
+    let options = DetectorOptions { weights_f16: f16_weights, ..DetectorOptions::SHARED };
+    if f16_weights {
+        println!("weights: matrix-product weights stored as f16 (--f16-weights)");
+    }
+    let mut detector = Detector::with_options(&gpu, cfg, &w, input.rig()?, points, options)?;
     if let Some(kind) = depth_noise {
         let c = Corruption { depth_noise: Some(DepthNoise::new(kind.mode())), ..Default::default() };
         detector.set_corruption(&gpu, Some(c))?;
@@ -1001,6 +1018,7 @@ fn main() -> ExitCode {
             max_points,
             dump,
             bev_png,
+            f16_weights,
             corruption,
         } => {
             let corruption = match corruption.corruption() {
@@ -1010,7 +1028,7 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            let args = DetectArgs { config, weights, prefix, max_points, dump, bev_png, corruption };
+            let args = DetectArgs { config, weights, prefix, max_points, dump, bev_png, f16_weights, corruption };
             match (frame, frames, nuscenes, out_dir) {
                 (Some(dir), _, _, _) => detect_one(&args, &dir, out.as_deref()),
                 (None, Some(root), _, Some(out_dir)) => detect_many(&args, &root, &out_dir),
@@ -1023,8 +1041,8 @@ fn main() -> ExitCode {
         Command::Synth { config, out, frames, seed, sweeps, azimuth_steps } => {
             synth(&config, &out, frames, seed, sweeps, azimuth_steps)
         }
-        Command::Bench { config, weights, frames, warmup, points, depth_noise, memory } => {
-            bench(&config, weights.as_deref(), frames, warmup, points, depth_noise, memory)
+        Command::Bench { config, weights, frames, warmup, points, depth_noise, memory, f16_weights } => {
+            bench(&config, weights.as_deref(), frames, warmup, points, depth_noise, memory, f16_weights)
         }
     };
     match result {

@@ -272,6 +272,15 @@ impl Gpu {
             return Err(Error::Invalid(format!("upload: {} values for shape {shape:?}", data.len())));
         }
         let t = self.zeros_dedicated(shape, T::DTYPE)?;
+        let bytes = bytemuck::cast_slice::<T, u8>(data);
+        if !bytes.len().is_multiple_of(4) {
+            // An f16 tensor of odd length: queue writes move whole words, and a fresh buffer is rounded up
+            // to 16 bytes, so its last word takes a zero half after the data.
+            let mut padded = bytes.to_vec();
+            padded.resize(bytes.len().next_multiple_of(4), 0);
+            self.queue.write_buffer(t.placed_buffer(), 0, &padded);
+            return Ok(t);
+        }
         self.write(&t, data)?;
         Ok(t)
     }

@@ -18,7 +18,7 @@ use crate::ops::copy::copy_into;
 use crate::ops::depth_map::DepthMap;
 use crate::ops::depth_noise::{depth_noise, DepthNoiseMode};
 use crate::ops::elementwise::Act;
-use crate::ops::matmul::{Epilogue, ResidualAt};
+use crate::ops::matmul::{Epilogue, MatmulCore, ResidualAt};
 use crate::ops::max_pool2d::{max_pool2d, Pool2d};
 use crate::ops::softmax::softmax;
 use crate::ops::upsample_nearest::upsample_nearest_accumulate;
@@ -296,8 +296,12 @@ impl CameraBranch {
         let (hw, hb) =
             folded_conv(weights, &format!("{v}.depth_net.6"), None, Conv2dDesc::square(fc, nd + bc, 1, 1, 0))?;
         let hb = hb.unwrap_or_else(|| vec![0.0; nd + bc]);
-        let depth_head = Conv2d::new(gpu, Conv2dDesc::square(fc, nd, 1, 1, 0), &hw[..nd * fc], Some(&hb[..nd]))?;
-        let context_head = Conv2d::new(gpu, Conv2dDesc::square(fc, bc, 1, 1, 0), &hw[nd * fc..], Some(&hb[nd..]))?;
+        let head = |cout: usize, w: &[f32], b: &[f32]| {
+            let (core, storage) = (MatmulCore::for_gpu(gpu), weights.weight_storage());
+            Conv2d::new_stored(gpu, Conv2dDesc::square(fc, cout, 1, 1, 0), w, Some(b), core, storage)
+        };
+        let depth_head = head(nd, &hw[..nd * fc], &hb[..nd])?;
+        let context_head = head(bc, &hw[nd * fc..], &hb[nd..])?;
 
         let g = &cam.bev_grid;
         let desc = BevPoolDesc {

@@ -31,7 +31,7 @@ use crate::model::config::Config;
 use crate::model::corruption::Corruption;
 use crate::model::dump::{coords_order, write_safetensors, HostTensor};
 use crate::model::head::{Head, HeadRun};
-use crate::model::params::Params;
+use crate::model::params::{Params, StoredAs};
 use crate::model::profile::Stage;
 use crate::model::report::{FrameReport, FIXED_WORDS};
 use crate::model::sbdb::{Sbdb, SbdbCascadeRun};
@@ -40,6 +40,7 @@ use crate::model::svdb::{Svdb, SvdbRun};
 use crate::ops::box_decode::{Detections, ROW};
 use crate::ops::copy::copy;
 use crate::ops::image_warp::{affine_from_aug, ImageWarp};
+use crate::ops::matmul::WeightStorage;
 use crate::ops::voxelize::{VoxelStats, Voxelize, VoxelizeDesc, STATS};
 use crate::ops::{Count, Passes};
 
@@ -94,11 +95,16 @@ pub struct DetectorOptions {
     /// With sharing: fill the shared buffers with this word once built (tests fill NaN bits, so
     /// that a tensor read before the frame writes it shows in the detections).
     pub fill_shared: Option<u32>,
+    /// Store the weights of every matrix-product operator (Linear, conv2d, conv_transpose2d, sparse conv)
+    /// as f16 ([`WeightStorage::F16`]: half their memory, f32 arithmetic); biases, norms and small
+    /// tensors stay f32. Off: the weights' own [`Params::weight_storage`] (f32 for loaded weights).
+    pub weights_f16: bool,
 }
 
 impl DetectorOptions {
     /// Activations shared: what a deployment runs.
-    pub const SHARED: DetectorOptions = DetectorOptions { share_activations: true, fill_shared: None };
+    pub const SHARED: DetectorOptions =
+        DetectorOptions { share_activations: true, fill_shared: None, weights_f16: false };
 }
 
 /// The prepared detector for one config, weights and camera rig.
@@ -185,6 +191,9 @@ impl Detector {
         max_points: usize,
         options: DetectorOptions,
     ) -> Result<Detector> {
+        let storage = if options.weights_f16 { WeightStorage::F16 } else { weights.weight_storage() };
+        let stored = StoredAs { params: weights, storage };
+        let weights: &dyn Params = &stored;
         let f = cfg.lidar.point_features;
         // The host writes and reads these between frames: never pooled.
         let scope = gpu.scope("input");

@@ -115,8 +115,8 @@ fn conv1d(p: &dyn Params, prefix: &str, cin: usize, cout: usize) -> Result<(Vec<
     Ok((w, b))
 }
 
-fn linear(gpu: &Gpu, (w, b, cout): (Vec<f32>, Vec<f32>, usize), cin: usize) -> Result<Linear> {
-    Linear::new(gpu, &w, Some(&b), cout, cin)
+fn linear(gpu: &Gpu, p: &dyn Params, (w, b, cout): (Vec<f32>, Vec<f32>, usize), cin: usize) -> Result<Linear> {
+    Linear::new_stored(gpu, &w, Some(&b), cout, cin, p.weight_storage())
 }
 
 /// The head's weights on the GPU and its fixed sizes.
@@ -182,7 +182,7 @@ impl Head {
         )?;
         let hm1 = conv_bn(gpu, p, &format!("{P}.heatmap_head.1"), None, Conv2dDesc::square(c, ncls, 3, 1, 1))?;
         let (w, b) = conv1d(p, &format!("{P}.class_encoding"), ncls, c)?;
-        let class_encoding = Linear::new(gpu, &w, Some(&b), c, ncls)?;
+        let class_encoding = linear(gpu, p, (w, b, c), ncls)?;
         // The five regression branches: first layers stacked, second layers block-diagonal.
         let hp = format!("{P}.prediction_heads.0");
         let (mut w1, mut b1, mut outs) = (Vec::new(), Vec::new(), Vec::new());
@@ -208,14 +208,14 @@ impl Head {
             row += k;
             col += hcv;
         }
-        let reg1 = Linear::new(gpu, &w1, Some(&b1), hidden, c)?;
-        let reg2 = Linear::new(gpu, &w2, Some(&b2), REG, hidden)?;
+        let reg1 = linear(gpu, p, (w1, b1, hidden), c)?;
+        let reg2 = linear(gpu, p, (w2, b2, REG), hidden)?;
         let mut fuse = Vec::new();
         let mut width = d.head.fuse_in;
         for j in 0..hc.sparse_fuse_layers {
             let layer = conv1d_bn(p, &format!("{P}.fuse_convs.{j}"), width)?;
             let cout = layer.2;
-            fuse.push(linear(gpu, layer, width)?);
+            fuse.push(linear(gpu, p, layer, width)?);
             width = cout;
         }
         if width != c {
@@ -223,9 +223,9 @@ impl Head {
         }
         let l = conv1d_bn(p, &format!("{hp}.heatmap.0"), c)?;
         let hcv = l.2;
-        let cls1 = linear(gpu, l, c)?;
+        let cls1 = linear(gpu, p, l, c)?;
         let (w, b) = conv1d(p, &format!("{hp}.heatmap.1"), hcv, ncls)?;
-        let cls2 = Linear::new(gpu, &w, Some(&b), ncls, hcv)?;
+        let cls2 = linear(gpu, p, (w, b, ncls), hcv)?;
         let (l, lc) = (&cfg.lidar.point_cloud_range, &cfg.lidar.voxel_size);
         let r = &hc.post_center_range;
         let geometry = Geometry {

@@ -19,7 +19,7 @@ use crate::ops::causal_conv1d::CausalConv1d;
 use crate::ops::elementwise::{self, Act, BinaryOp};
 use crate::ops::gemm::Linear;
 use crate::ops::layer_norm::layer_norm;
-use crate::ops::matmul::Epilogue;
+use crate::ops::matmul::{Epilogue, WeightStorage};
 use crate::ops::permute;
 use crate::ops::rms_norm::rms_norm;
 use crate::ops::selective_scan::{ScanConfig, ScanInputs, SelectiveScan};
@@ -61,6 +61,8 @@ pub struct MambaParams {
     pub d: Vec<f32>,
     /// `mixer.out_proj.weight [d_model, d_inner]`.
     pub out_proj: Vec<f32>,
+    /// How the four projections are stored on the GPU (the rest stays f32).
+    pub storage: WeightStorage,
 }
 
 impl MambaParams {
@@ -96,7 +98,7 @@ impl MambaParams {
         ]
     }
 
-    fn from_fields(sizes: &MambaSizes, eps: f32, mut v: Vec<Vec<f32>>) -> MambaParams {
+    fn from_fields(sizes: &MambaSizes, eps: f32, mut v: Vec<Vec<f32>>, storage: WeightStorage) -> MambaParams {
         let mut take = || v.remove(0);
         MambaParams {
             sizes: sizes.clone(),
@@ -111,6 +113,7 @@ impl MambaParams {
             a_log: take(),
             d: take(),
             out_proj: take(),
+            storage,
         }
     }
 
@@ -122,7 +125,7 @@ impl MambaParams {
             let key = format!("{prefix}.{suffix}");
             v.push(shaped(w, &key, &shape)?.to_vec());
         }
-        Ok(MambaParams::from_fields(sizes, eps, v))
+        Ok(MambaParams::from_fields(sizes, eps, v, w.weight_storage()))
     }
 
     /// Random parameters at the scales of mamba-ssm's initialisation: dt = softplus(bias) in
@@ -154,6 +157,7 @@ impl MambaParams {
             a_log,
             d: rng.vec(di, 0.5, 1.5),
             out_proj: lin(rng, c, di),
+            storage: WeightStorage::F32,
         }
     }
 
@@ -351,10 +355,10 @@ impl MambaBlock {
             output: output.clone(),
             len_t,
             norm: gpu.upload(&p.norm, &[c])?,
-            in_proj: Linear::new(gpu, &p.in_proj, None, 2 * di, c)?,
-            x_proj: Linear::new(gpu, &p.x_proj, None, xo, di)?,
-            dt_proj: Linear::new(gpu, &dt_padded, None, di, xo)?,
-            out_proj: Linear::new(gpu, &p.out_proj, None, c, di)?,
+            in_proj: Linear::new_stored(gpu, &p.in_proj, None, 2 * di, c, p.storage)?,
+            x_proj: Linear::new_stored(gpu, &p.x_proj, None, xo, di, p.storage)?,
+            dt_proj: Linear::new_stored(gpu, &dt_padded, None, di, xo, p.storage)?,
+            out_proj: Linear::new_stored(gpu, &p.out_proj, None, c, di, p.storage)?,
             normed,
             xz,
             xc,

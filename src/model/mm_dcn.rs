@@ -38,7 +38,7 @@ const OP: &str = "mm_dcn";
 fn linear(gpu: &Gpu, p: &dyn Params, prefix: &str, out: usize, inp: usize) -> Result<Linear> {
     let w = shaped(p, &format!("{prefix}.weight"), &[out, inp])?;
     let b = shaped(p, &format!("{prefix}.bias"), &[out])?;
-    Linear::new(gpu, w, Some(b), out, inp)
+    Linear::new_stored(gpu, w, Some(b), out, inp, p.weight_storage())
 }
 
 /// A LayerNorm's affine parameters on the GPU, each scaled by `scale` (a layer scale folded in).
@@ -118,7 +118,7 @@ impl MmDcn {
                 Conv2dDesc { groups: c, ..Conv2dDesc::square(c, c, 3, 1, 1) },
             )?,
             dw_ln: ln_params(gpu, p, &key("dw_conv.1.1"), c, None)?,
-            offset_mask: Linear::new(gpu, &stacked, Some(&stacked_b), 3 * gp, c)?,
+            offset_mask: Linear::new_stored(gpu, &stacked, Some(&stacked_b), 3 * gp, c, p.weight_storage())?,
             input_proj: linear(gpu, p, &key("input_proj"), c, c)?,
             output_proj: linear(gpu, p, &key("output_proj"), c, c)?,
         })

@@ -9,6 +9,7 @@ use crate::error::{Error, Result};
 use crate::gpu::Gpu;
 use crate::ops::batch_norm::BatchNorm;
 use crate::ops::conv2d::{Conv2d, Conv2dDesc};
+use crate::ops::matmul::{MatmulCore, WeightStorage};
 use crate::reference::Rng;
 
 /// Tensors by official key.
@@ -16,6 +17,29 @@ pub trait Params {
     /// The tensor's shape and f32 data, or an error naming the key.
     fn tensor(&self, key: &str) -> Result<(&[usize], &[f32])>;
     fn contains(&self, key: &str) -> bool;
+    /// How the blocks store the weights of their matrix-product operators (Linear, conv2d,
+    /// conv_transpose2d, sparse conv) on the GPU; biases, norms and other small tensors stay f32.
+    fn weight_storage(&self) -> WeightStorage {
+        WeightStorage::F32
+    }
+}
+
+/// `params` read through another [`Params::weight_storage`] (e.g. the detector's f16 weight mode).
+pub struct StoredAs<'a> {
+    pub params: &'a dyn Params,
+    pub storage: WeightStorage,
+}
+
+impl Params for StoredAs<'_> {
+    fn tensor(&self, key: &str) -> Result<(&[usize], &[f32])> {
+        self.params.tensor(key)
+    }
+    fn contains(&self, key: &str) -> bool {
+        self.params.contains(key)
+    }
+    fn weight_storage(&self) -> WeightStorage {
+        self.storage
+    }
 }
 
 impl Params for Weights {
@@ -62,10 +86,10 @@ pub fn folded_conv(
     Ok((weight, bias))
 }
 
-/// The convolution at `conv` with the BatchNorm at `bn` folded in, on the GPU.
+/// The convolution at `conv` with the BatchNorm at `bn` folded in, on the GPU (weight in `p`'s storage).
 pub fn conv_bn(gpu: &Gpu, p: &dyn Params, conv: &str, bn: Option<(&str, f32)>, desc: Conv2dDesc) -> Result<Conv2d> {
     let (weight, bias) = folded_conv(p, conv, bn, desc)?;
-    Conv2d::new(gpu, desc, &weight, bias.as_deref())
+    Conv2d::new_stored(gpu, desc, &weight, bias.as_deref(), MatmulCore::for_gpu(gpu), p.weight_storage())
 }
 
 /// In-memory tensors by key.

@@ -88,7 +88,7 @@ pub(crate) fn load_decoder(
         }
         let (ns, nt) = batch_norm(p, &norm, cout, BN_EPS)?.fold_scale_shift();
         decoder.push((
-            ConvTranspose2d::new(gpu, cin, cout, s, &w, Some(&shift))?,
+            ConvTranspose2d::new_stored(gpu, cin, cout, s, &w, Some(&shift), p.weight_storage())?,
             gpu.upload(&ns, &[cout])?,
             gpu.upload(&nt, &[cout])?,
         ));

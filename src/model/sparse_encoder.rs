@@ -231,7 +231,7 @@ impl SparseEncoder {
         let (shape, w) = weights.tensor(&key)?;
         let (cout, cin) = (shape[0], shape[shape.len() - 1]);
         let bn = params::batch_norm(weights, bn, cout, BN_EPS)?;
-        let layer = SparseConv3d::new(gpu, desc, cin, cout, w, None, Some(&bn))?;
+        let layer = SparseConv3d::new_stored(gpu, desc, cin, cout, w, None, Some(&bn), weights.weight_storage())?;
         let map = self.maps.last().expect("a map precedes every layer");
         let mut epi = Epilogue::act(Act::Relu);
         if let Some(r) = residual {

@@ -164,7 +164,7 @@ fn subm_bn(gpu: &Gpu, p: &dyn Params, conv: &str, bn: &str, c: usize) -> Result<
     let bias_key = format!("{conv}.bias");
     let bias = if p.contains(&bias_key) { Some(shaped(p, &bias_key, &[c])?) } else { None };
     let bn = batch_norm(p, bn, c, SPARSE_BN_EPS)?;
-    SparseConv3d::new(gpu, SparseConvDesc::subm(3), c, c, w, bias, Some(&bn))
+    SparseConv3d::new_stored(gpu, SparseConvDesc::subm(3), c, c, w, bias, Some(&bn), p.weight_storage())
 }
 
 /// A Linear at `prefix` (`.weight [out, in]`, `.bias`) with the BN at `bn` (if any) folded.
@@ -175,7 +175,7 @@ fn linear_bn(gpu: &Gpu, p: &dyn Params, prefix: &str, bn: Option<&str>, out: usi
         Some(bn) => batch_norm(p, bn, out, DENSE_BN_EPS)?.fold_into(&mut w, Some(b))?,
         None => b.to_vec(),
     };
-    Linear::new(gpu, &w, Some(&b), out, inp)
+    Linear::new_stored(gpu, &w, Some(&b), out, inp, p.weight_storage())
 }
 
 impl Svdb {

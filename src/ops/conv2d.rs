@@ -6,18 +6,24 @@
 //! with stride 1 and no padding run as a plain GEMM (`ops::gemm`, B read as vec4s).
 
 use super::gemm::{gemm, ChannelAxis, GemmDesc};
-use super::matmul::{epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, EPILOGUE};
+use super::matmul::{
+    epilogue_kernel, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage, EPILOGUE, PACKED,
+};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 use crate::reference::{conv2d as reference, Rng, Tol};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv2d", "../../shaders/conv2d.wgsl");
-pub const DIRECT_SHADER: Shader =
-    Shader { name: "conv2d_direct", parts: &[ACTIVATION, EPILOGUE, include_str!("../../shaders/conv2d_direct.wgsl")] };
+pub const DIRECT_SHADER: Shader = Shader {
+    name: "conv2d_direct",
+    parts: &[ACTIVATION, EPILOGUE, PACKED, include_str!("../../shaders/conv2d_direct.wgsl")],
+};
 
-pub const ROW3_SHADER: Shader =
-    Shader { name: "conv2d_row3", parts: &[ACTIVATION, EPILOGUE, include_str!("../../shaders/conv2d_row3.wgsl")] };
+pub const ROW3_SHADER: Shader = Shader {
+    name: "conv2d_row3",
+    parts: &[ACTIVATION, EPILOGUE, PACKED, include_str!("../../shaders/conv2d_row3.wgsl")],
+};
 
 /// Groups with fewer output channels than this use the direct kernel.
 const DIRECT_BELOW: usize = 16;
@@ -116,6 +122,19 @@ impl Conv2d {
         bias: Option<&[f32]>,
         core: MatmulCore,
     ) -> Result<Conv2d> {
+        Conv2d::new_stored(gpu, desc, weight, bias, core, WeightStorage::F32)
+    }
+
+    /// [`Conv2d::new_on`] with the weight in `storage` (every layout, the direct kernel's too; the bias
+    /// stays f32).
+    pub fn new_stored(
+        gpu: &Gpu,
+        desc: Conv2dDesc,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        core: MatmulCore,
+        storage: WeightStorage,
+    ) -> Result<Conv2d> {
         desc.validate()?;
         let [kh, kw] = desc.kernel;
         let cg = desc.cin / desc.groups;
@@ -138,7 +157,7 @@ impl Conv2d {
             Layout::Im2col
         };
         let weight = match layout {
-            Layout::Direct => gpu.upload(weight, &[desc.cout, cg, kh, kw])?,
+            Layout::Direct => storage.upload(gpu, weight, &[desc.cout, cg, kh, kw])?,
             Layout::Im2col => {
                 // [cout, cg, kh, kw] -> [cout, kh, kw, cg]: the implicit GEMM's k runs over ci fastest;
                 // rows padded with zeros to a multiple of 4 so the kernel reads them as vec4s.
@@ -151,7 +170,7 @@ impl Conv2d {
                         }
                     }
                 }
-                gpu.upload(&t, &[desc.cout, kp])?
+                storage.upload(gpu, &t, &[desc.cout, kp])?
             }
             Layout::Row3 => {
                 // [cout, cg, kh, 3] -> [cout, kh, cgp, 4], zeros in lane 3 and in the padded channels.
@@ -166,7 +185,7 @@ impl Conv2d {
                         }
                     }
                 }
-                gpu.upload(&t, &[desc.cout, kh * cgp * 4])?
+                storage.upload(gpu, &t, &[desc.cout, kh * cgp * 4])?
             }
         };
         let bias = bias.map(|b| gpu.upload(b, &[desc.cout])).transpose()?;
@@ -242,9 +261,10 @@ impl Conv2d {
         .map(|v| idx(OP, v))
         .collect::<Result<Vec<u32>>>()?;
         // The two single-pass shaders (the portable direct convolution, the row-of-3-taps one) launch alike.
+        let wt_f16 = ("WT_F16", WeightStorage::of(OP, &self.weight)?.constant());
         let single_pass = |label: String, shader: &Shader, workgroups: usize| -> Result<Kernel> {
             let grid = gpu.grid(workgroups as u64)?;
-            epilogue_kernel(gpu, OP, label, shader, vec![], &params, [&self.weight, x, out], &epi, d.cout, grid)
+            epilogue_kernel(gpu, OP, label, shader, vec![wt_f16], &params, [&self.weight, x, out], &epi, d.cout, grid)
         };
         let Some(core) = self.core else {
             let label = format!("conv2d_direct {}->{} {:?} g{}", d.cin, d.cout, d.kernel, d.groups);
@@ -275,7 +295,7 @@ impl Conv2d {
             n: ho * wo,
             groups: d.groups,
             channels: d.cout,
-            constants: vec![("A_VEC4", !row3 as u32 as f64), ("WT_ROW3", row3 as u32 as f64)],
+            constants: vec![("A_VEC4", !row3 as u32 as f64), ("WT_ROW3", row3 as u32 as f64), wt_f16],
             params,
         }
         .kernel(gpu, &self.weight, x, out, &epi)

@@ -1,7 +1,7 @@
 //! ConvTranspose2d with kernel = stride and no padding (the BEV decoders), as a GEMM on the matmul
 //! cores (`shaders/conv_transpose2d.wgsl`) with the fused epilogue.
 
-use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
+use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
@@ -22,6 +22,19 @@ pub struct ConvTranspose2d {
 impl ConvTranspose2d {
     /// `weight` in PyTorch's `[cin, cout, s, s]` layout (fold a following BatchNorm into it first).
     pub fn new(gpu: &Gpu, cin: usize, cout: usize, s: usize, weight: &[f32], bias: Option<&[f32]>) -> Result<Self> {
+        ConvTranspose2d::new_stored(gpu, cin, cout, s, weight, bias, WeightStorage::F32)
+    }
+
+    /// [`ConvTranspose2d::new`] with the weight in `storage` (the bias stays f32).
+    pub fn new_stored(
+        gpu: &Gpu,
+        cin: usize,
+        cout: usize,
+        s: usize,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        storage: WeightStorage,
+    ) -> Result<Self> {
         if cin == 0
             || cout == 0
             || s == 0
@@ -40,7 +53,7 @@ impl ConvTranspose2d {
             cin,
             cout,
             stride: s,
-            weight: gpu.upload(&t, &[m, kp])?,
+            weight: storage.upload(gpu, &t, &[m, kp])?,
             bias: bias.map(|b| gpu.upload(b, &[cout])).transpose()?,
             core: MatmulCore::for_gpu(gpu),
         })
@@ -89,7 +102,7 @@ impl ConvTranspose2d {
             n: h * w,
             groups: 1,
             channels: self.cout,
-            constants: vec![("A_VEC4", 1.0)],
+            constants: vec![("A_VEC4", 1.0), ("WT_F16", WeightStorage::of(OP, &self.weight)?.constant())],
             params,
         }
         .kernel(gpu, &self.weight, x, out, &epi)

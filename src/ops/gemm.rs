@@ -1,6 +1,6 @@
 //! GEMM and Linear (`shaders/gemm.wgsl` on either matmul core) with the fused epilogue.
 
-use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
+use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
@@ -19,6 +19,7 @@ pub enum ChannelAxis {
 
 /// `out[g] = epilogue(op(a[g]) * op(b[g]))`, row-major; `a` is `[(G,) M, K]` (`[(G,) K, M]` when
 /// `trans_a`), `b` is `[(G,) K, N]` (`[(G,) N, K]` when `trans_b`), `out` is `[(G,) M, N]`.
+/// `a` and `b` may each be f16 (a weight stored by [`WeightStorage::F16`]); `out` and the arithmetic are f32.
 #[derive(Clone, Copy, Debug)]
 pub struct GemmDesc {
     pub trans_a: bool,
@@ -86,6 +87,8 @@ pub fn gemm(gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, desc: &GemmDesc, ep
             ("CH_AXIS", desc.channels as u32 as f64),
             ("B_VEC4", b_vec4 as u32 as f64),
             ("A_VEC4", a_vec4 as u32 as f64),
+            ("A_F16", WeightStorage::of(OP, a)?.constant()),
+            ("B_F16", WeightStorage::of(OP, b)?.constant()),
         ],
         params,
     }
@@ -110,6 +113,18 @@ impl Linear {
         out_features: usize,
         in_features: usize,
     ) -> Result<Linear> {
+        Linear::new_stored(gpu, weight, bias, out_features, in_features, WeightStorage::F32)
+    }
+
+    /// [`Linear::new`] with the weight in `storage` (the bias stays f32).
+    pub fn new_stored(
+        gpu: &Gpu,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        out_features: usize,
+        in_features: usize,
+        storage: WeightStorage,
+    ) -> Result<Linear> {
         if weight.len() != out_features * in_features || bias.is_some_and(|b| b.len() != out_features) {
             return shape_err(
                 "linear",
@@ -120,7 +135,7 @@ impl Linear {
         Ok(Linear {
             in_features,
             out_features,
-            weight_t: gpu.upload(&t, &[in_features, out_features])?,
+            weight_t: storage.upload(gpu, &t, &[in_features, out_features])?,
             bias: bias.map(|b| gpu.upload(b, &[out_features])).transpose()?,
         })
     }

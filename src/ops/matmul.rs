@@ -11,6 +11,8 @@ use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
 
 pub const EPILOGUE: &str = include_str!("../../shaders/matmul_epilogue.wgsl");
 pub const COMMON: &str = include_str!("../../shaders/matmul_common.wgsl");
+/// Reading weights stored as f32 or as packed halves (see [`WeightStorage`]).
+pub const PACKED: &str = include_str!("../../shaders/packed_weights.wgsl");
 pub const SUBGROUP_CORE: &str = include_str!("../../shaders/matmul_subgroup.wgsl");
 /// The subgroup core with 32 rows per thread (a 128 x 64 tile): half the B loads per multiply-add, for
 /// products with many rows.
@@ -126,12 +128,65 @@ macro_rules! matmul_shaders {
                 $crate::gpu::ACTIVATION,
                 $crate::ops::matmul::EPILOGUE,
                 $crate::ops::matmul::COMMON,
+                $crate::ops::matmul::PACKED,
                 include_str!($file),
                 $k_steps,
                 $crate::ops::matmul::$core,
             ],
         }
     };
+}
+
+/// How a matrix-product operator (gemm/[`super::gemm::Linear`], conv2d, conv_transpose2d, sparse_conv) stores
+/// its weight on the GPU. Either way the kernels compute and accumulate in f32: f16 halves the weight's
+/// memory and the bytes its loads move, at the price of rounding each weight to 11 significant bits
+/// (relative error at most 2^-11 for values in the normal range of f16, |w| in [2^-14, 65504]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum WeightStorage {
+    #[default]
+    F32,
+    /// IEEE binary16, two per u32 word (`shaders/packed_weights.wgsl`); needs no SHADER_F16.
+    F16,
+}
+
+impl WeightStorage {
+    /// Uploads `data` (already in the layout its kernel reads) in this storage.
+    pub fn upload(self, gpu: &Gpu, data: &[f32], shape: &[usize]) -> Result<Tensor> {
+        match self {
+            WeightStorage::F32 => gpu.upload(data, shape),
+            WeightStorage::F16 => gpu.upload(&to_f16(data), shape),
+        }
+    }
+
+    /// The values the kernels read for `data`: itself for f32, each rounded to f16 (see [`to_f16`]) for f16.
+    /// What a CPU reference must be fed to match the f16 mode.
+    pub fn rounded(self, data: &[f32]) -> Vec<f32> {
+        match self {
+            WeightStorage::F32 => data.to_vec(),
+            WeightStorage::F16 => to_f16(data).into_iter().map(half::f16::to_f32).collect(),
+        }
+    }
+
+    /// The storage of a weight tensor (an error for dtypes that are neither).
+    pub(crate) fn of(op: &'static str, t: &Tensor) -> Result<WeightStorage> {
+        match t.dtype() {
+            DType::F32 => Ok(WeightStorage::F32),
+            DType::F16 => Ok(WeightStorage::F16),
+            d => shape_err(op, format!("a weight must be f32 or f16, got {d:?}")),
+        }
+    }
+
+    /// The value of an operand part's `*_F16` override constant.
+    pub(crate) fn constant(self) -> f64 {
+        (self == WeightStorage::F16) as u32 as f64
+    }
+}
+
+/// f32 -> IEEE binary16, rounded to nearest, ties to even: magnitudes from 65520 on (the largest half,
+/// 65504, plus half its ulp) become ±inf, those up to 2^-25 (half the smallest subnormal) ±0, subnormals
+/// keep what bits they can, NaN stays NaN (`half::f16::from_f32`; edge cases in tests/f16_weights.rs).
+pub fn to_f16(data: &[f32]) -> Vec<half::f16> {
+    data.iter().map(|&v| half::f16::from_f32(v)).collect()
 }
 
 /// Where a residual is added: before the activation (`relu(bn(conv(x)) + x)`) or after it.
@@ -285,8 +340,9 @@ pub(crate) fn epilogue_kernel_with(
     extra: &[&Tensor],
 ) -> Result<Kernel> {
     epi.validate(op, out.numel(), channels)?;
-    for (what, t) in [("a", a), ("b", b), ("out", out)] {
-        if t.dtype() != DType::F32 {
+    // An f16 operand is a stored weight (WeightStorage::F16): its operand part reads it packed.
+    for (what, t, f16_ok) in [("a", a, true), ("b", b, true), ("out", out, false)] {
+        if t.dtype() != DType::F32 && !(f16_ok && t.dtype() == DType::F16) {
             return shape_err(op, format!("{what} must be f32, got {:?}", t.dtype()));
         }
     }

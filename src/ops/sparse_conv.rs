@@ -27,7 +27,7 @@
 use super::batch_norm::BatchNorm;
 use super::compact::Compact;
 use super::hash_table::HashTable;
-use super::matmul::{epilogue_kernel_with, idx, transpose_padded, Epilogue, MatmulCore, MatmulShaders};
+use super::matmul::{epilogue_kernel_with, idx, transpose_padded, Epilogue, MatmulCore, MatmulShaders, WeightStorage};
 use super::radix_sort::RadixSort;
 use super::scan::CountSource;
 use super::{run_check, Check, Count, Passes};
@@ -465,6 +465,21 @@ impl SparseConv3d {
         bias: Option<&[f32]>,
         bn: Option<&BatchNorm>,
     ) -> Result<SparseConv3d> {
+        SparseConv3d::new_stored(gpu, desc, cin, cout, weight, bias, bn, WeightStorage::F32)
+    }
+
+    /// [`SparseConv3d::new`] with the (folded) weight in `storage` (the bias stays f32).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new_stored(
+        gpu: &Gpu,
+        desc: SparseConvDesc,
+        cin: usize,
+        cout: usize,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        bn: Option<&BatchNorm>,
+        storage: WeightStorage,
+    ) -> Result<SparseConv3d> {
         const OP: &str = "sparse_conv";
         desc.validate()?;
         let kvol = desc.kvol();
@@ -492,7 +507,7 @@ impl SparseConv3d {
             desc,
             cin,
             cout,
-            weight: gpu.upload(&wt, &[kvol * cin, coutp])?,
+            weight: storage.upload(gpu, &wt, &[kvol * cin, coutp])?,
             bias: bias.map(|b| gpu.upload(&b, &[cout])).transpose()?,
             core: MatmulCore::for_gpu(gpu),
             skip_taps: true,
@@ -566,7 +581,11 @@ impl SparseConv3d {
             OP,
             label,
             SHADERS.get(self.core),
-            vec![("A_VEC4", vec4 as u32 as f64), ("SKIP_TAPS", plan.is_some() as u32 as f64)],
+            vec![
+                ("A_VEC4", vec4 as u32 as f64),
+                ("SKIP_TAPS", plan.is_some() as u32 as f64),
+                ("WT_F16", WeightStorage::of(OP, &self.weight)?.constant()),
+            ],
             &params,
             [x, &self.weight, out],
             &epi,

@@ -5,6 +5,8 @@
 //! weights, at the f32 mode's tolerances: the rounding is then in the reference too, and the arithmetic
 //! is f32 in both modes.
 mod common;
+#[path = "support/golden.rs"]
+mod golden;
 
 use bevdilation::ops::batch_norm::BatchNorm;
 use bevdilation::ops::conv2d::{tolerance as conv_tolerance, Conv2d, Conv2dDesc};
@@ -307,5 +309,139 @@ fn sparse_conv_f16_subm_and_strided() {
                 );
             }
         }
+    }
+}
+
+mod golden_case {
+    //! The golden tiny case with f16 weights: per output, the error against the f32 run and against the
+    //! golden PyTorch dump (relative to the tensor's scale, max |want|).
+    use std::path::PathBuf;
+
+    use super::golden::Golden;
+    use super::gpu;
+    use bevdilation::model::camera::CameraRig;
+    use bevdilation::model::detector::{Detector, DetectorOptions, Frame};
+    use bevdilation::model::{Config, Weights};
+
+    /// The outputs compared: dense maps, the encoder's BEV features (sorted by site), every proposal and
+    /// the final detections, by name.
+    fn outputs(d: &Detector, g: &Golden) -> Vec<(String, Vec<f32>)> {
+        let gpu = gpu();
+        let (points, ps) = g.f32("inputs/points");
+        let (images, is) = g.f32("inputs/images");
+        let frame = Frame { points: &points, images: &images, image_shape: is.try_into().unwrap() };
+        assert!(ps[0] + 100 <= d.max_points());
+        let det = d.detect(gpu, &frame).unwrap();
+        let mut v = Vec::new();
+        for name in ["img.bev", "svdb.bev", "sbdb.out", "head.dense_heatmap"] {
+            v.push((name.to_string(), d.intermediate(gpu, name).unwrap().0));
+        }
+        let (coords, _) = d.intermediate(gpu, "lidar.encoder_bev_coords").unwrap();
+        let (feats, fs) = d.intermediate(gpu, "lidar.encoder_bev_features").unwrap();
+        v.push(("lidar.encoder_bev_features".into(), sorted_rows(&coords, &feats, fs[1])));
+        let (all, _) = d.proposals(gpu).unwrap();
+        v.push(("head.boxes".into(), all.boxes.concat()));
+        v.push(("head.scores".into(), all.scores));
+        v.push(("head.labels".into(), all.labels.iter().map(|&l| l as f32).collect()));
+        v.push(("final.boxes".into(), det.boxes.concat()));
+        v.push(("final.scores".into(), det.scores));
+        v.push(("final.labels".into(), det.labels.iter().map(|&l| l as f32).collect()));
+        v
+    }
+
+    /// Feature rows ordered by their site `(b, z, y, x)` (the golden file's order).
+    fn sorted_rows(coords: &[f32], feats: &[f32], c: usize) -> Vec<f32> {
+        let key = |i: usize| -> Vec<i64> { coords[4 * i..4 * i + 4].iter().map(|&v| v as i64).collect() };
+        let mut order: Vec<usize> = (0..feats.len() / c).collect();
+        order.sort_by_key(|&i| key(i));
+        order.iter().flat_map(|&i| feats[c * i..c * i + c].to_vec()).collect()
+    }
+
+    /// `(max |got - want|, that over max |want|)`; `None` when the lengths differ.
+    fn error(got: &[f32], want: &[f32]) -> Option<(f32, f32)> {
+        if got.len() != want.len() {
+            return None;
+        }
+        let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let e = got.iter().zip(want).fold(0.0f32, |m, (g, w)| m.max((g - w).abs()));
+        Some((e, e / scale.max(f32::MIN_POSITIVE)))
+    }
+
+    /// Each golden final detection matched to `got`'s nearest detection of the same label: `(the largest
+    /// centre distance, the largest score difference)`; `None` when a label has no detection.
+    fn matched(got: &[f32], got_labels: &[f32], got_scores: &[f32], g: &Golden) -> Option<(f32, f32)> {
+        let (boxes, bs) = g.f32("expected/final.boxes");
+        let (labels, scores) = (g.i32("expected/final.labels").0, g.f32("expected/final.scores").0);
+        let (bw, gw) = (bs[1], got.len() / got_labels.len().max(1));
+        let (mut dist, mut dscore) = (0.0f32, 0.0f32);
+        for (i, &l) in labels.iter().enumerate() {
+            let (d, j) = (0..got_labels.len())
+                .filter(|&j| got_labels[j] == l as f32)
+                .map(|j| ((got[j * gw] - boxes[i * bw]).hypot(got[j * gw + 1] - boxes[i * bw + 1]), j))
+                .min_by(|a, b| a.0.total_cmp(&b.0))?;
+            dist = dist.max(d);
+            dscore = dscore.max((got_scores[j] - scores[i]).abs());
+        }
+        Some((dist, dscore))
+    }
+
+    // Tolerance: the f32 run's deviation from the golden dump, e32 (relative to the tensor's scale), is the
+    // graph's amplification of per-operation relative rounding (f32: unit roundoff 2^-24, every product and
+    // sum, in both implementations). Storing the weights as f16 adds one relative rounding of at most 2^-11
+    // per weight, so the same amplification gives e16 <= 2^13 e32 (plus 2^-11, one f16 rounding, for a
+    // tensor the f32 run matches exactly). Proposals and detections are compared as sets, and reported, not
+    // asserted: the case's margins (1e-5 between proposal scores at the top-P cut, 1% relative between
+    // ranks) are for f32, and f16 weights move scores by ~1e-3, so ranks and the cut may change.
+    #[test]
+    fn golden_tiny_with_f16_weights() {
+        let Some(g) = Golden::open() else { return };
+        let gpu = gpu();
+        let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        let cfg = Config::load(root.join("configs/bevdilation-tiny.json")).unwrap();
+        let w = Weights::load_prefixed(&g.path, &cfg, "weights/").unwrap();
+        let rig = CameraRig::new(&g.cameras(), None).unwrap();
+        let n = g.f32("inputs/points").1[0] + 100;
+        let build = |weights_f16: bool| {
+            let options = DetectorOptions { weights_f16, ..Default::default() };
+            Detector::with_options(gpu, cfg.clone(), &w, rig.clone(), n, options).unwrap()
+        };
+        let f32_run = outputs(&build(false), &g);
+        let f16_run = outputs(&build(true), &g);
+        let fmt = |e: Option<(f32, f32)>| e.map_or("lengths differ".to_string(), |(a, r)| format!("{a:.2e} / {r:.2e}"));
+        eprintln!("{:<28} {:>22} {:>22} {:>22}", "max |err| / scaled", "f16 vs f32", "f16 vs golden", "f32 vs golden");
+        let mut failures = Vec::new();
+        for ((name, h), (_, f)) in f16_run.iter().zip(&f32_run) {
+            let golden: Vec<f32> = match name.ends_with("labels") {
+                true => g.i32(&format!("expected/{name}")).0.iter().map(|&l| l as f32).collect(),
+                false => g.f32(&format!("expected/{name}")).0,
+            };
+            let (e16, e32) = (error(h, &golden), error(f, &golden));
+            eprintln!("{name:<28} {:>22} {:>22} {:>22}", fmt(error(h, f)), fmt(e16), fmt(e32));
+            if name.starts_with("head.") || name.starts_with("final.") {
+                continue;
+            }
+            match (e16, e32) {
+                (Some((_, r16)), Some((_, r32))) if r16 <= 2f32.powi(13) * r32 + 2f32.powi(-11) => {}
+                _ => failures.push(format!("{name}: f16 {} vs f32 {} (bound 2^13 f32 + 2^-11)", fmt(e16), fmt(e32))),
+            }
+        }
+        // Detections as sets: the same count, each golden one matched by label to its nearest, centre and
+        // score within the same 2^13 x f32 bound (plus one f16 rounding of the value: 2^-11 x the 12.8 m range, 2^-11).
+        let get = |run: &[(String, Vec<f32>)], name: &str| run.iter().find(|(n, _)| n == name).unwrap().1.clone();
+        let sets = [&f16_run, &f32_run].map(|run| {
+            let (boxes, labels, scores) = (get(run, "final.boxes"), get(run, "final.labels"), get(run, "final.scores"));
+            (labels.len(), matched(&boxes, &labels, &scores, &g))
+        });
+        let want_n = g.i32("expected/final.labels").0.len();
+        eprintln!("final detections (count, matched golden: max centre distance m, max score difference): f16 {:?}, f32 {:?}, golden {want_n}", sets[0], sets[1]);
+        match sets {
+            [(n16, Some((d16, s16))), (n32, Some((d32, s32)))]
+                if n16 == want_n
+                    && n32 == want_n
+                    && d16 <= 2f32.powi(13) * d32 + 12.8 * 2f32.powi(-11)
+                    && s16 <= 2f32.powi(13) * s32 + 2f32.powi(-11) => {}
+            _ => failures.push(format!("final detections as sets: f16 {:?}, f32 {:?}", sets[0], sets[1])),
+        }
+        assert!(failures.is_empty(), "{}", failures.join("\n"));
     }
 }

@@ -426,14 +426,19 @@ mod golden_case {
             }
         }
         // Detections as sets: the same count, each golden one matched by label to its nearest, centre and
-        // score within the same 2^13 x f32 bound (plus one f16 rounding of the value: 2^-11 x the 12.8 m range, 2^-11).
+        // score within the same 2^13 x f32 bound (plus one f16 rounding of the value: 2^-11 x the 12.8 m
+        // range, 2^-11).
         let get = |run: &[(String, Vec<f32>)], name: &str| run.iter().find(|(n, _)| n == name).unwrap().1.clone();
         let sets = [&f16_run, &f32_run].map(|run| {
             let (boxes, labels, scores) = (get(run, "final.boxes"), get(run, "final.labels"), get(run, "final.scores"));
             (labels.len(), matched(&boxes, &labels, &scores, &g))
         });
         let want_n = g.i32("expected/final.labels").0.len();
-        eprintln!("final detections (count, matched golden: max centre distance m, max score difference): f16 {:?}, f32 {:?}, golden {want_n}", sets[0], sets[1]);
+        eprintln!(
+            "final detections (count, matched golden: max centre distance m, max score difference): \
+             f16 {:?}, f32 {:?}, golden {want_n}",
+            sets[0], sets[1]
+        );
         match sets {
             [(n16, Some((d16, s16))), (n32, Some((d32, s32)))]
                 if n16 == want_n

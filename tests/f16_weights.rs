@@ -37,7 +37,7 @@ const EDGES: &[(f32, u16, &str)] = &[
     (f32::INFINITY, 0x7c00, "+inf"),
     (f32::NEG_INFINITY, 0xfc00, "-inf"),
     (6.103_515_6e-5, 0x0400, "2^-14, the smallest normal"),
-    (6.097_555_2e-5, 0x03ff, "1023 x 2^-24, the largest subnormal"),
+    (6.097_555e-5, 0x03ff, "1023 x 2^-24, the largest subnormal"),
     (5.960_464_5e-8, 0x0001, "2^-24, the smallest subnormal"),
     (2.980_232_2e-8, 0x0000, "2^-25: the tie between 0 and 2^-24 goes to even, 0"),
     (4.470_348_4e-8, 0x0001, "1.5 x 2^-25 rounds up to 2^-24"),

@@ -220,6 +220,10 @@ impl Conv2d {
             [c, h, w] | [1, c, h, w] => (c, h, w),
             ref s => return shape_err(OP, format!("input must be [C, H, W], got {s:?}")),
         };
+        // Only the weight may be f16 (the kernels read the input as f32).
+        if x.dtype() != DType::F32 {
+            return shape_err(OP, format!("the input must be f32, got {:?}", x.dtype()));
+        }
         let (ho, wo) = d.out_size(h, w)?;
         if c != d.cin || out.numel() != d.cout * ho * wo {
             return shape_err(

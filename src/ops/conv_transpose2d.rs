@@ -72,6 +72,10 @@ impl ConvTranspose2d {
             [c, h, w] | [1, c, h, w] => (c, h, w),
             ref s => return shape_err(OP, format!("input must be [C, H, W], got {s:?}")),
         };
+        // Only the weight may be f16 (the kernel reads the input as f32).
+        if x.dtype() != DType::F32 {
+            return shape_err(OP, format!("the input must be f32, got {:?}", x.dtype()));
+        }
         let s = self.stride;
         if c != self.cin || out.numel() != self.cout * h * s * w * s {
             return shape_err(

@@ -216,8 +216,8 @@ fn conv2d_f16_on_every_path() {
     let conv = Conv2d::new_stored(gpu, d, &vec![0.5; 16 * 8 * 9], None, MatmulCore::for_gpu(gpu), F16).unwrap();
     let x16 = F16.upload(gpu, &[1.0; 8 * 4 * 4], &[8, 4, 4]).unwrap();
     let out = gpu.zeros(&[16, 4, 4], DType::F32).unwrap();
-    let e = conv.kernel(gpu, &x16, &out, &Epilogue::default()).err().expect("an f16 input is refused").to_string();
-    assert!(e.contains("f32"), "{e}");
+    let Err(e) = conv.kernel(gpu, &x16, &out, &Epilogue::default()) else { panic!("an f16 input is refused") };
+    assert!(e.to_string().contains("f32"), "{e}");
     let deconv = ConvTranspose2d::new_stored(gpu, 8, 4, 2, &[0.5; 8 * 4 * 4], None, F16).unwrap();
     let out = gpu.zeros(&[4, 8, 8], DType::F32).unwrap();
     assert!(deconv.kernel(gpu, &x16, &out, &Epilogue::default()).is_err(), "deconv: an f16 input is refused");

@@ -133,6 +133,11 @@ enum Command {
         /// SVDB-dilated cells and the boxes with headings, coloured by class.
         #[arg(long, value_name = "FILE", conflicts_with = "frames")]
         bev_png: Option<PathBuf>,
+        /// Store the weights of the matrix products (Linear, conv2d, conv_transpose2d, sparse conv) as f16:
+        /// half their memory, f32 arithmetic, each weight rounded to 11 significant bits. Biases, norms
+        /// and small tensors stay f32.
+        #[arg(long)]
+        f16_weights: bool,
         #[command(flatten)]
         corruption: CorruptionArgs,
     },
@@ -232,6 +237,11 @@ enum Command {
         /// Skip the same-process GEMM 1024^3 whose rate the "of GEMM" columns divide by.
         #[arg(long)]
         no_gemm: bool,
+        /// Store the weights of the matrix products (Linear, conv2d, conv_transpose2d, sparse conv) as f16:
+        /// half their memory, f32 arithmetic, each weight rounded to 11 significant bits. Biases, norms
+        /// and small tensors stay f32.
+        #[arg(long)]
+        f16_weights: bool,
     },
 }
 
@@ -320,6 +330,7 @@ struct DetectArgs {
     max_points: Option<usize>,
     dump: Option<PathBuf>,
     bev_png: Option<PathBuf>,
+    f16_weights: bool,
     corruption: Option<Corruption>,
 }
 
@@ -364,7 +375,7 @@ impl Session {
         let placeholder = Detector::rig_for(&cfg, first)?;
         // The debugging outputs read the frame's intermediates back: they need unshared buffers.
         let share_activations = args.dump.is_none() && args.bev_png.is_none();
-        let options = DetectorOptions { share_activations, fill_shared: None };
+        let options = DetectorOptions { share_activations, fill_shared: None, weights_f16: args.f16_weights };
         let mut detector = Detector::with_options(&gpu, cfg, &weights, placeholder, max_points.max(1), options)?;
         if let Some(c) = &args.corruption {
             detector.set_corruption(&gpu, Some(*c))?;
@@ -754,10 +765,11 @@ struct BenchOptions {
     memory: bool,
     kernels: Option<usize>,
     gemm: bool,
+    f16_weights: bool,
 }
 
 fn bench(config: &Path, weights: Option<&Path>, opts: &BenchOptions) -> Result<bool> {
-    let &BenchOptions { frames, warmup, points, depth_noise, memory, kernels, gemm } = opts;
+    let &BenchOptions { frames, warmup, points, depth_noise, memory, kernels, gemm, f16_weights } = opts;
     let t = std::time::Instant::now();
     let cfg = Config::load(config)?;
     let w = match weights {
@@ -769,7 +781,11 @@ fn bench(config: &Path, weights: Option<&Path>, opts: &BenchOptions) -> Result<b
     };
     let input = SyntheticFrame::new(&cfg, points, 1)?;
     let gpu = Gpu::new()?;
-    let mut detector = Detector::with_options(&gpu, cfg, &w, input.rig()?, points, DetectorOptions::SHARED)?;
+    let options = DetectorOptions { weights_f16: f16_weights, ..DetectorOptions::SHARED };
+    if f16_weights {
+        println!("weights: matrix-product weights stored as f16 (--f16-weights)");
+    }
+    let mut detector = Detector::with_options(&gpu, cfg, &w, input.rig()?, points, options)?;
     if let Some(kind) = depth_noise {
         let c = Corruption { depth_noise: Some(DepthNoise::new(kind.mode())), ..Default::default() };
         detector.set_corruption(&gpu, Some(c))?;
@@ -1020,6 +1036,7 @@ fn main() -> ExitCode {
             max_points,
             dump,
             bev_png,
+            f16_weights,
             corruption,
         } => {
             let corruption = match corruption.corruption() {
@@ -1029,7 +1046,7 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            let args = DetectArgs { config, weights, prefix, max_points, dump, bev_png, corruption };
+            let args = DetectArgs { config, weights, prefix, max_points, dump, bev_png, f16_weights, corruption };
             match (frame, frames, nuscenes, out_dir) {
                 (Some(dir), _, _, _) => detect_one(&args, &dir, out.as_deref()),
                 (None, Some(root), _, Some(out_dir)) => detect_many(&args, &root, &out_dir),
@@ -1042,8 +1059,20 @@ fn main() -> ExitCode {
         Command::Synth { config, out, frames, seed, sweeps, azimuth_steps } => {
             synth(&config, &out, frames, seed, sweeps, azimuth_steps)
         }
-        Command::Bench { config, weights, frames, warmup, points, depth_noise, memory, kernels, no_gemm } => {
-            let opts = BenchOptions { frames, warmup, points, depth_noise, memory, kernels, gemm: !no_gemm };
+        Command::Bench {
+            config,
+            weights,
+            frames,
+            warmup,
+            points,
+            depth_noise,
+            memory,
+            kernels,
+            no_gemm,
+            f16_weights,
+        } => {
+            let gemm = !no_gemm;
+            let opts = BenchOptions { frames, warmup, points, depth_noise, memory, kernels, gemm, f16_weights };
             bench(&config, weights.as_deref(), &opts)
         }
     };

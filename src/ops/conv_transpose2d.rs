@@ -1,7 +1,9 @@
 //! ConvTranspose2d with kernel = stride and no padding (the BEV decoders), as a GEMM on the matmul
 //! cores (`shaders/conv_transpose2d.wgsl`) with the fused epilogue.
 
-use super::matmul::{exact_div, idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders};
+use super::matmul::{
+    exact_div, idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage,
+};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
@@ -22,6 +24,19 @@ pub struct ConvTranspose2d {
 impl ConvTranspose2d {
     /// `weight` in PyTorch's `[cin, cout, s, s]` layout (fold a following BatchNorm into it first).
     pub fn new(gpu: &Gpu, cin: usize, cout: usize, s: usize, weight: &[f32], bias: Option<&[f32]>) -> Result<Self> {
+        ConvTranspose2d::new_stored(gpu, cin, cout, s, weight, bias, WeightStorage::F32)
+    }
+
+    /// [`ConvTranspose2d::new`] with the weight in `storage` (the bias stays f32).
+    pub fn new_stored(
+        gpu: &Gpu,
+        cin: usize,
+        cout: usize,
+        s: usize,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        storage: WeightStorage,
+    ) -> Result<Self> {
         if cin == 0
             || cout == 0
             || s == 0
@@ -40,7 +55,7 @@ impl ConvTranspose2d {
             cin,
             cout,
             stride: s,
-            weight: gpu.upload(&t, &[m, kp])?,
+            weight: storage.upload(gpu, &t, &[m, kp])?,
             bias: bias.map(|b| gpu.upload(b, &[cout])).transpose()?,
             core: MatmulCore::for_gpu(gpu),
         })
@@ -59,6 +74,10 @@ impl ConvTranspose2d {
             [c, h, w] | [1, c, h, w] => (c, h, w),
             ref s => return shape_err(OP, format!("input must be [C, H, W], got {s:?}")),
         };
+        // Only the weight may be f16 (the kernel reads the input as f32).
+        if x.dtype() != DType::F32 {
+            return shape_err(OP, format!("the input must be f32, got {:?}", x.dtype()));
+        }
         let s = self.stride;
         if c != self.cin || out.numel() != self.cout * h * s * w * s {
             return shape_err(
@@ -94,6 +113,7 @@ impl ConvTranspose2d {
                 ("A_VEC4", 1.0),
                 ("B_VEC4", ((h * w).is_multiple_of(4) && x.offset().is_multiple_of(4)) as u32 as f64),
                 exact_div((h * w).max(self.cout * s * s)),
+                ("WT_F16", WeightStorage::of(OP, &self.weight)?.constant()),
             ],
             params,
         }

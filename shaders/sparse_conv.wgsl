@@ -12,6 +12,11 @@
 // stored), then at masks_off one u32 per 64 sorted rows, the union of their tap masks. A tile then runs
 // only the K steps of its taps (mm_k_next): the skipped products are all zero, so the sums over k keep
 // their order and their value bit for bit.
+// Row split (tensors larger than one storage binding): input rows j < x_split are read from x (at
+// x_off), the rest from x_hi (row j at x_hi_off + (j - x_split) * cin). One dispatch writes one chunk
+// of the map's rows: GEMM rows m are the (sorted) rows row0 + m, M = min(count[count_off], rows) (the
+// map's count of rows from row0 on), and out / res are bound as the chunk's window, its row
+// row0 + r at out_off + r * cout (the map keeps a chunk's sorted rows within the chunk's sites).
 
 const EMPTY: u32 = 0xFFFFFFFFu;
 
@@ -19,6 +24,7 @@ struct Params {
     cin: u32, cout: u32, coutp: u32, kvol: u32,
     cap_in: u32, cap_out: u32, count_off: u32, x_off: u32,
     out_off: u32, res_off: u32, perm_off: u32, masks_off: u32,
+    x_split: u32, x_hi_off: u32, row0: u32, rows: u32,
 }
 
 override SKIP_TAPS: bool = false;
@@ -28,15 +34,16 @@ override SKIP_TAPS: bool = false;
 @group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
 @group(0) @binding(8) var<storage, read> nbr: array<u32>;
 @group(0) @binding(9) var<storage, read> count: array<u32>;
+@group(0) @binding(10) var<storage, read> x_hi: array<vec4<f32>>;
 
 fn mm_dims() -> vec4<u32> {
-    return vec4<u32>(min(count[p.count_off], p.cap_out), p.cout, p.kvol * p.cin, 1u);
+    return vec4<u32>(min(count[p.count_off], p.rows), p.cout, p.kvol * p.cin, 1u);
 }
 
-// The input row output m reads at tap t, or EMPTY. Rows past the count hold stale (but in-range or
+// The input row GEMM row m reads at tap t, or EMPTY. Rows past the count hold stale (but in-range or
 // EMPTY) entries; their results are never stored.
 fn neighbour(m: u32, t: u32) -> u32 {
-    let i = min(min(m, p.cap_out - 1u) * p.kvol + t, p.cap_out * p.kvol - 1u);
+    let i = min(min(p.row0 + m, p.cap_out - 1u) * p.kvol + t, p.cap_out * p.kvol - 1u);
     return nbr[min(i, arrayLength(&nbr) - 1u)];
 }
 
@@ -47,8 +54,8 @@ fn mm_k_next(g: u32, m0: u32, rows: u32, k: u32) -> u32 {
         return k;
     }
     var mask = 0u;
-    let end = min((m0 + rows + 63u) / 64u, (p.cap_out + 63u) / 64u);
-    for (var j = m0 / 64u; j < end; j++) {
+    let end = min((p.row0 + m0 + rows + 63u) / 64u, (p.cap_out + 63u) / 64u);
+    for (var j = (p.row0 + m0) / 64u; j < end; j++) {
         mask |= nbr[p.masks_off + j];
     }
     let t = k / p.cin;
@@ -59,19 +66,32 @@ fn mm_k_next(g: u32, m0: u32, rows: u32, k: u32) -> u32 {
     return max(k, (t + countTrailingZeros(rest)) * p.cin);
 }
 
+// The vec4 holding element e of input row j (x or x_hi by row).
+// Absent rows (EMPTY) take the x path too: their value is discarded, and with no split every lane agrees.
+fn x_lo(j: u32) -> bool {
+    return j < p.x_split || j >= p.cap_in;
+}
+
+fn x_at(j: u32, e: u32) -> vec4<f32> {
+    if (x_lo(j)) {
+        return x[min((p.x_off + j * p.cin + e) >> 2u, arrayLength(&x) - 1u)];
+    }
+    return x_hi[min((p.x_hi_off + (j - p.x_split) * p.cin + e) >> 2u, arrayLength(&x_hi) - 1u)];
+}
+
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
     let t = min(k / p.cin, p.kvol - 1u);
     let j = neighbour(m, t);
-    let i = p.x_off + j * p.cin + (k - t * p.cin);
-    let v = x[min(i >> 2u, arrayLength(&x) - 1u)][i & 3u];
+    let e = k - t * p.cin;
+    let base = select(p.x_hi_off + (j - p.x_split) * p.cin, p.x_off + j * p.cin, x_lo(j));
+    let v = x_at(j, e)[(base + e) & 3u];
     return select(0.0, v, j < p.cap_in && k < p.kvol * p.cin);
 }
 
 fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
     let t = min(k / p.cin, p.kvol - 1u);
     let j = neighbour(m, t);
-    let i = (p.x_off + j * p.cin + (k - t * p.cin)) >> 2u;
-    let v = x[min(i, arrayLength(&x) - 1u)];
+    let v = x_at(j, k - t * p.cin);
     return select(vec4<f32>(0.0), v, j < p.cap_in && k < p.kvol * p.cin);
 }
 
@@ -81,9 +101,9 @@ fn load_b4(g: u32, k: u32, n: u32) -> vec4<f32> {
 }
 
 fn store(g: u32, m: u32, n: u32, v: f32) {
-    var row = m;
+    var row = p.row0 + m;
     if (SKIP_TAPS) {
-        row = nbr[p.perm_off + min(m, p.cap_out - 1u)];
+        row = nbr[p.perm_off + min(row, p.cap_out - 1u)];
     }
-    epilogue_store(row * p.cout + n, n, v);
+    epilogue_store((row - p.row0) * p.cout + n, n, v);
 }

@@ -10,16 +10,20 @@
 //   unique_flags: for i < n_in * m:    flags[i] = 1 where the sorted cand[i] != EMPTY and differs from cand[i-1].
 //   count_sites (one invocation): mode 2: counts[3] = n_in * m (the candidates); mode 0 (submanifold) /
 //               1 (strided): counts[0] = n_out (n_in / min(kept, cap_out)), counts[1] = n_out * kvol,
-//               counts[2] = the outputs dropped past cap_out.
+//               counts[2] = the outputs dropped past cap_out, counts[8 + c] = n_out - min(n_out, c * chunk_rows)
+//               for the n_chunks row chunks c (the rows of chunk c and after, see sparse_conv.wgsl).
 //   decode:     for o < n_out:       out_coords[o] = (0, z, y, x) of uniq[o].
 //   taps:       for i < n_out*kvol:  queries[i] = key (input grid) that output o = i / kvol reads at tap
 //               t = i % kvol, or EMPTY outside the input grid (the hash lookup then maps keys to rows).
 //   tap_masks:  for o < n_out:       row_masks[o] = bit t set where nbr[o, t] is not EMPTY (kvol <= 32), row_ids[o] = o,
-//               counts[4] += the set bits (the map's non-empty (output, tap) pairs; count_sites zeroes it).
-//   (the rows are then sorted by mask, stably: row_ids becomes the tap-sorted order, see sparse_conv.wgsl)
+//               counts[4] += the set bits (the map's non-empty (output, tap) pairs; count_sites zeroes it);
+//               with n_chunks > 1 the key's bits from kvol up hold the row's chunk o / chunk_rows.
+//   (the rows are then sorted by key, stably: row_ids becomes the tap-sorted order, each chunk's rows
+//   staying in the chunk's own row range, see sparse_conv.wgsl)
 //   sorted_rows: for i < n_out*kvol: plan[i] = nbr[row_ids[r], t] (r = i / kvol, t = i % kvol) and
 //               plan[perm_off + r] = row_ids[r]: the neighbours in tap-sorted order and each sorted row's site.
-//   tile_masks: for j < ceil(n_out / 64): plan[masks_off + j] = OR of row_masks[64j .. 64j + 64] (sorted, < n_out).
+//   tile_masks: for j < ceil(n_out / 64): plan[masks_off + j] = OR of row_masks[64j .. 64j + 64] (sorted, < n_out)
+//               without the chunk bits.
 // n_in = min(count[count_off], cap_in), kept = uniq_count[0]. One invocation per element, 256 per workgroup,
 // the grid split over x, y, z (linear index = x + nx * 256 * (y + ny * z)).
 
@@ -32,7 +36,7 @@ struct Params {
     kd: u32, kh: u32, kw: u32, m: u32,
     sd: u32, sh: u32, sw: u32, my: u32,
     pd: u32, ph: u32, pw: u32, mx: u32,
-    perm_off: u32, masks_off: u32, _pad0: u32, _pad1: u32,
+    perm_off: u32, masks_off: u32, chunk_rows: u32, n_chunks: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -149,6 +153,9 @@ fn count_sites() {
     counts[1] = n_out * p.kvol;
     counts[2] = dropped;
     counts[4] = 0u;
+    for (var c = 0u; c < p.n_chunks; c++) {
+        counts[8u + c] = n_out - min(n_out, c * p.chunk_rows);
+    }
 }
 
 @compute @workgroup_size(256)
@@ -200,9 +207,12 @@ fn tap_masks(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         for (var t = 0u; t < p.kvol; t++) {
             mask |= select(0u, 1u << t, nbr[o * p.kvol + t] != EMPTY);
         }
+        atomicAdd(&wg_pairs, countOneBits(mask));
+        if (p.n_chunks > 1u) {
+            mask |= (o / p.chunk_rows) << p.kvol;
+        }
         row_masks[o] = mask;
         row_ids[o] = o;
-        atomicAdd(&wg_pairs, countOneBits(mask));
     }
     workgroupBarrier();
     if (l == 0u) {
@@ -235,6 +245,9 @@ fn tile_masks(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
     var mask = 0u;
     for (var r = 64u * j; r < min(64u * j + 64u, n); r++) {
         mask |= sorted_masks[r];
+    }
+    if (p.kvol < 32u) {
+        mask &= (1u << p.kvol) - 1u;
     }
     plan[p.masks_off + j] = mask;
 }

@@ -384,7 +384,7 @@ fn patch_sites(rng: &mut Rng, shape: [usize; 3], n: usize) -> Vec<[i32; 4]> {
     out
 }
 
-/// The plan against the map's own neighbours: rows sorted stably by tap mask, their neighbours and
+/// The plan against the map's own neighbours: rows sorted stably by (chunk and) tap mask, their neighbours and
 /// sites in that order, each tile's union of masks, and the non-empty pair count.
 fn check_plan(gpu: &Gpu, map: &NeighbourMap, what: &str) {
     let n = gpu.download::<u32>(&map.out_count()).unwrap()[0] as usize;
@@ -395,9 +395,10 @@ fn check_plan(gpu: &Gpu, map: &NeighbourMap, what: &str) {
     let masks: Vec<u32> =
         (0..n).map(|o| (0..kvol).filter(|&t| nbr[o * kvol + t] != EMPTY).fold(0, |m, t| m | 1 << t)).collect();
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by_key(|&o| masks[o]);
+    // A chunked map sorts by row chunk first, so each chunk's sorted rows stay within its own sites.
+    order.sort_by_key(|&o| (o / map.chunk_rows(), masks[o]));
     let perm: Vec<usize> = plan[perm_off..perm_off + n].iter().map(|&v| v as usize).collect();
-    assert_eq!(perm, order, "{what}: rows sorted stably by tap mask");
+    assert_eq!(perm, order, "{what}: rows sorted stably by chunk and tap mask");
     for (r, &o) in order.iter().enumerate() {
         assert_eq!(plan[r * kvol..(r + 1) * kvol], nbr[o * kvol..(o + 1) * kvol], "{what}: sorted row {r}");
     }
@@ -487,4 +488,109 @@ fn tap_skipping_is_exact() {
             assert_close(g, &got, &want, tol(desc.kvol() * cin), &what);
         }
     }
+}
+
+/// Tensors larger than one binding, at small sizes: maps in row chunks of 128 or 192 (a dispatch per
+/// chunk, output and residual bound as the chunk's window) and the input read through two bindings
+/// split at a row that leaves the second window's start unaligned (the remainder goes to its offset).
+/// Every case must equal the unsplit map and kernel bit for bit (same taps, same sums; tap skipping on
+/// and off), for a full and a smaller count (chunks left empty), and the reference within `tol`.
+#[test]
+fn row_split_is_exact() {
+    let gpu = gpu();
+    let mut rng = Rng::new(70);
+    let shape = [10, 48, 48];
+    let sites = patch_sites(&mut rng, shape, 1100);
+    let spare = 3;
+    let cap = sites.len() + spare;
+    let subm = SparseConvDesc::subm(3);
+    let down = SparseConvDesc::strided([3; 3], [2; 3], [1; 3]);
+    // (desc, cin, cout, residual, chunk rows, input split rows)
+    let cases = [
+        (subm, 8, 12, true, 192, 601),
+        (subm, 5, 7, false, 128, 1000),
+        (subm, 16, 70, true, 128, cap / 2 + 1),
+        (down, 12, 9, false, 128, 777),
+    ];
+    let (ct, nt) = (upload_sites(gpu, &sites, spare), count(gpu, sites.len()));
+    for (desc, cin, cout, with_res, chunk_rows, split) in cases {
+        let what = format!(
+            "{:?} s{:?} {cin}->{cout} chunks of {chunk_rows}, input split at {split}",
+            desc.kernel, desc.stride
+        );
+        let whole = NeighbourMap::new(gpu, desc, &ct, Count::Device(&nt), shape, None).unwrap();
+        let chunked =
+            NeighbourMap::new_chunked(gpu, desc, &ct, Count::Device(&nt), shape, None, Some(chunk_rows)).unwrap();
+        assert_eq!(chunked.cap_out(), whole.cap_out(), "{what}: capacity");
+        assert!(chunked.chunks() > 3, "{what}: {} chunks", chunked.chunks());
+        let x = gpu.upload(&rng.vec(cap * cin, -1.0, 1.0), &[cap, cin]).unwrap();
+        let w = rng.vec(cout * desc.kvol() * cin, -1.0, 1.0);
+        let bn = random_bn(&mut rng, cout);
+        let res = gpu.upload(&rng.vec(whole.cap_out() * cout, -1.0, 1.0), &[whole.cap_out(), cout]).unwrap();
+        let mut epi = Epilogue::act(Act::Relu);
+        if with_res {
+            epi = epi.with_residual(&res, ResidualAt::BeforeAct);
+        }
+        let layer = |skip: bool, split: Option<usize>| {
+            SparseConv3d::new(gpu, desc, cin, cout, &w, None, Some(&bn))
+                .unwrap()
+                .with_tap_skipping(skip)
+                .with_input_split(split)
+        };
+        let outs: Vec<Tensor> = (0..3).map(|_| gpu.zeros(&[whole.cap_out(), cout], DType::F32).unwrap()).collect();
+        let base = layer(true, None).kernels(gpu, &whole, &x, &outs[0], &epi).unwrap();
+        let split_skip = layer(true, Some(split)).kernels(gpu, &chunked, &x, &outs[1], &epi).unwrap();
+        let split_dense = layer(false, Some(split)).kernels(gpu, &chunked, &x, &outs[2], &epi).unwrap();
+        assert_eq!(
+            split_skip.kernels().iter().filter(|k| k.label.starts_with("sparse_conv")).count(),
+            chunked.chunks()
+        );
+        for n in [sites.len(), sites.len() / 3] {
+            gpu.write(&nt, &[n as u32]).unwrap();
+            for o in &outs {
+                gpu.write(o, &vec![f32::NAN; whole.cap_out() * cout]).unwrap();
+            }
+            run(
+                gpu,
+                &[whole.kernels(), chunked.kernels(), base.kernels(), split_skip.kernels(), split_dense.kernels()],
+            );
+            check_plan(gpu, &chunked, &format!("{what} count {n}"));
+            let n_out = gpu.download::<u32>(&whole.out_count()).unwrap()[0] as usize;
+            assert_eq!(gpu.download::<u32>(&chunked.out_count()).unwrap()[0] as usize, n_out, "{what}: count");
+            for c in 0..chunked.chunks() {
+                let want = n_out - n_out.min(c * chunk_rows);
+                assert_eq!(gpu.download::<u32>(&chunked.chunk_count(c).unwrap()).unwrap()[0] as usize, want, "{what}");
+            }
+            let rows = n_out * cout;
+            let a: Vec<f32> = gpu.download(&outs[0]).unwrap();
+            for (o, kind) in outs[1..].iter().zip(["split, tap skipping", "split, every tap"]) {
+                let b: Vec<f32> = gpu.download(o).unwrap();
+                let differ = (0..rows).filter(|&i| a[i].to_bits() != b[i].to_bits()).count();
+                assert_eq!(differ, 0, "{what} count {n} ({kind}): values differ from the unsplit kernel's");
+            }
+            assert!(a[..rows].iter().all(|v| v.is_finite()), "{what} count {n}: every row written");
+            let sub = &sites[..n];
+            let out_sites = match desc.subm {
+                true => sub.to_vec(),
+                false => reference::out_sites(sub, shape, desc.kernel, desc.stride, desc.padding),
+            };
+            assert_eq!(out_sites.len(), n_out, "{what} count {n}: output sites");
+            let xs: Vec<f32> = gpu.download(&x).unwrap();
+            let r =
+                reference::conv(sub, &xs, cin, &out_sites, cout, &w, None, &desc.kernel, &desc.stride, &desc.padding);
+            let resv: Vec<f32> = gpu.download(&res).unwrap();
+            let want =
+                reference::bn_residual_relu(&r, cout, Some(bn_ref(&bn)), with_res.then_some(&resv[..rows]), true);
+            assert_close(gpu, &outs[1].view(0, &[n_out, cout]).unwrap(), &want, tol(desc.kvol() * cin), &what);
+        }
+    }
+    // Chunk rows must be whole plan tiles; an input past two bindings is refused.
+    let map = NeighbourMap::new_chunked(gpu, subm, &ct, Count::Device(&nt), shape, None, Some(100));
+    assert!(map.is_err(), "chunk rows not a multiple of {PLAN_TILE_ROWS}");
+    let map = NeighbourMap::new(gpu, subm, &ct, Count::Device(&nt), shape, None).unwrap();
+    let x = gpu.zeros(&[cap, 8], DType::F32).unwrap();
+    let out = gpu.zeros(&[cap, 8], DType::F32).unwrap();
+    let layer = SparseConv3d::new(gpu, subm, 8, 8, &vec![0.0; 8 * 27 * 8], None, None).unwrap();
+    let three = layer.with_input_split(Some(cap / 3)).kernels(gpu, &map, &x, &out, &Epilogue::default());
+    assert!(three.is_err(), "an input needing three bindings");
 }

@@ -166,9 +166,34 @@ impl Gpu {
         }
         let layout = k.pipeline.get_bind_group_layout(0);
         let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: k.uniform.as_entire_binding() }];
+        let max = self.limits().max_storage_buffer_binding_size;
         for (i, t) in k.tensors.iter().enumerate() {
-            entries
-                .push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource: t.placed_buffer().as_entire_binding() });
+            let buffer = t.placed_buffer();
+            let resource = match t.window() {
+                Some((offset, size)) => wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer,
+                    offset,
+                    size: std::num::NonZeroU64::new(size),
+                }),
+                // A pool slot larger than one binding (made by a large tensor) holding a small one.
+                None if buffer.size() > max && t.storage().bytes <= max => {
+                    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer,
+                        offset: 0,
+                        size: std::num::NonZeroU64::new(t.storage().bytes),
+                    })
+                }
+                None if buffer.size() > max => {
+                    return Err(Error::Limit {
+                        op: "binding",
+                        msg: format!("{}: tensor {:?} bound whole ({} bytes)", k.label, t.shape(), buffer.size()),
+                        name: "max_storage_buffer_binding_size (bind windows: Gpu::binding_window)",
+                        limit: max,
+                    })
+                }
+                None => buffer.as_entire_binding(),
+            };
+            entries.push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource });
         }
         let bind_group = self.checked(
             || format!("binding the buffers of {}", k.label),

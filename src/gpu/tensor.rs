@@ -118,6 +118,9 @@ pub struct Tensor {
     shape: Vec<usize>,
     dtype: DType,
     offset: usize,
+    /// Kernels bind only these bytes `(start, size)` of the buffer (`offset` then counts from
+    /// `start`): a window of a buffer larger than one binding, see [`Gpu::binding_window`].
+    window: Option<(u64, u64)>,
 }
 
 pub(crate) const USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
@@ -159,6 +162,10 @@ impl Tensor {
     pub(crate) fn storage(&self) -> &Arc<Storage> {
         &self.storage
     }
+    /// The byte range kernels bind, `None` for the whole buffer.
+    pub(crate) fn window(&self) -> Option<(u64, u64)> {
+        self.window
+    }
     /// Bytes this tensor covers.
     pub fn byte_len(&self) -> u64 {
         (self.numel() * self.dtype.size()) as u64
@@ -181,6 +188,11 @@ impl Tensor {
         Ok(Tensor { shape: shape.to_vec(), offset: start, ..self.clone() })
     }
 
+    /// The element offset from the buffer's start (not from a binding window's).
+    fn buffer_offset(&self) -> usize {
+        self.offset + self.window.map_or(0, |(start, _)| start as usize / self.dtype.size())
+    }
+
     /// The same elements under another shape with the same element count.
     pub fn reshape(&self, shape: &[usize]) -> Result<Tensor> {
         if shape.iter().product::<usize>() != self.numel() {
@@ -192,13 +204,19 @@ impl Tensor {
 
 impl Gpu {
     /// The buffer size for `bytes` of elements, checked against the binding limit.
-    fn buffer_size(&self, bytes: u64, label: &str) -> Result<u64> {
-        let max = self.limits().max_storage_buffer_binding_size;
+    fn buffer_size(&self, bytes: u64, label: &str, large: bool) -> Result<u64> {
+        let (max, name) = match large {
+            false => (
+                self.limits().max_storage_buffer_binding_size,
+                "max_storage_buffer_binding_size (split or tile the work)",
+            ),
+            true => (self.limits().max_buffer_size, "max_buffer_size"),
+        };
         if bytes > max {
             return Err(Error::Limit {
                 op: "tensor allocation",
                 msg: format!("{label}: {bytes} bytes"),
-                name: "max_storage_buffer_binding_size (split or tile the work)",
+                name,
                 limit: max,
             });
         }
@@ -206,8 +224,8 @@ impl Gpu {
         Ok(bytes.max(16).div_ceil(16) * 16)
     }
 
-    fn alloc(&self, bytes: u64, label: &str, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
-        let size = self.buffer_size(bytes, label)?;
+    fn alloc(&self, bytes: u64, label: &str, usage: wgpu::BufferUsages, large: bool) -> Result<wgpu::Buffer> {
+        let size = self.buffer_size(bytes, label, large)?;
         self.checked(
             || format!("allocating {label} ({bytes} bytes)"),
             || {
@@ -226,9 +244,42 @@ impl Gpu {
     /// before the frame writes it are undefined (not zeros).
     pub fn zeros(&self, shape: &[usize], dtype: DType) -> Result<Tensor> {
         if self.pool_is_open() {
-            return self.pooled(shape, dtype);
+            return self.pooled(shape, dtype, false);
         }
         self.zeros_with_usage(shape, dtype, USAGE)
+    }
+
+    /// [`Gpu::zeros`] that may exceed one storage binding (up to `max_buffer_size`): only for ops that
+    /// bind it through windows of at most `max_storage_buffer_binding_size` ([`Gpu::binding_window`]);
+    /// a kernel binding it whole fails when it is bound.
+    pub fn zeros_large(&self, shape: &[usize], dtype: DType) -> Result<Tensor> {
+        if self.pool_is_open() {
+            return self.pooled(shape, dtype, true);
+        }
+        self.zeros_in(shape, dtype, USAGE, true)
+    }
+
+    /// A window of `t` that a kernel may bind although `t`'s buffer exceeds one binding: the bytes
+    /// from `t`'s start rounded down to `min_storage_buffer_offset_alignment` up to its end (rounded
+    /// up to 16 bytes, within the buffer), its offset then counted from the window's start. An error
+    /// when that exceeds `max_storage_buffer_binding_size`.
+    pub fn binding_window(&self, t: &Tensor) -> Result<Tensor> {
+        let size = t.dtype.size() as u64;
+        let align = (self.limits().min_storage_buffer_offset_alignment as u64).max(16);
+        let begin = t.buffer_offset() as u64 * size;
+        let start = begin / align * align;
+        let end = ((begin + t.byte_len()).max(start + 16).div_ceil(16) * 16).min(t.storage.bytes);
+        let max = self.limits().max_storage_buffer_binding_size;
+        if end - start > max {
+            return Err(Error::Limit {
+                op: "binding window",
+                msg: format!("{:?} at element {}: {} bytes", t.shape, t.buffer_offset(), end - start),
+                name: "max_storage_buffer_binding_size (split or tile the work)",
+                limit: max,
+            });
+        }
+        let offset = ((begin - start) / size) as usize;
+        Ok(Tensor { offset, window: Some((start, end - start)), ..t.clone() })
     }
 
     /// A zero-filled tensor with a buffer of its own, also inside an [`super::ActivationPool`]: for
@@ -238,8 +289,12 @@ impl Gpu {
     }
 
     pub(crate) fn zeros_with_usage(&self, shape: &[usize], dtype: DType, usage: wgpu::BufferUsages) -> Result<Tensor> {
+        self.zeros_in(shape, dtype, usage, false)
+    }
+
+    fn zeros_in(&self, shape: &[usize], dtype: DType, usage: wgpu::BufferUsages, large: bool) -> Result<Tensor> {
         let n: usize = shape.iter().product();
-        let buffer = self.alloc((n * dtype.size()) as u64, "tensor", usage | USAGE)?;
+        let buffer = self.alloc((n * dtype.size()) as u64, "tensor", usage | USAGE, large)?;
         let id = self.stats.allocated(buffer.size(), shape, dtype);
         let lease = Arc::new(Lease { id, stats: self.stats.clone() });
         let storage = Storage {
@@ -249,20 +304,20 @@ impl Gpu {
             placed: OnceLock::from(Placed { buffer: Arc::new(buffer), _lease: lease }),
             pending: None,
         };
-        Ok(Tensor { storage: Arc::new(storage), shape: shape.to_vec(), dtype, offset: 0 })
+        Ok(Tensor { storage: Arc::new(storage), shape: shape.to_vec(), dtype, offset: 0, window: None })
     }
 
     /// A pooled tensor, placed by [`super::ActivationPool::finish`].
-    fn pooled(&self, shape: &[usize], dtype: DType) -> Result<Tensor> {
+    fn pooled(&self, shape: &[usize], dtype: DType, large: bool) -> Result<Tensor> {
         let n: usize = shape.iter().product();
-        let bytes = self.buffer_size((n * dtype.size()) as u64, "tensor")?;
-        let placeholder = self.alloc(16, "pooled tensor placeholder", USAGE)?;
+        let bytes = self.buffer_size((n * dtype.size()) as u64, "tensor", large)?;
+        let placeholder = self.alloc(16, "pooled tensor placeholder", USAGE, false)?;
         let pending =
             Pending { placeholder, device: self.device.clone(), stats: self.stats.clone(), scope: self.scope_label() };
         let storage =
             Arc::new(Storage { bytes, shape: shape.to_vec(), dtype, placed: OnceLock::new(), pending: Some(pending) });
         self.register_pooled(&storage);
-        Ok(Tensor { storage, shape: shape.to_vec(), dtype, offset: 0 })
+        Ok(Tensor { storage, shape: shape.to_vec(), dtype, offset: 0, window: None })
     }
 
     /// A new tensor holding `data` (row-major in `shape`); never pooled.
@@ -288,7 +343,7 @@ impl Gpu {
             )));
         }
         let bytes = bytemuck::cast_slice::<T, u8>(data);
-        let start = (t.offset * t.dtype.size()) as u64;
+        let start = (t.buffer_offset() * t.dtype.size()) as u64;
         // Queue writes move whole 4-byte words; only f16 tensors can end mid-word.
         if !start.is_multiple_of(4) || !bytes.len().is_multiple_of(4) {
             return Err(Error::Invalid("write: f16 windows must start and end on 4-byte boundaries".into()));
@@ -311,7 +366,7 @@ impl Gpu {
         if dtype != t.dtype {
             return Err(Error::Invalid(format!("download: tensor is {:?}, asked for {:?}", t.dtype, dtype)));
         }
-        let start = (t.offset * t.dtype.size()) as u64;
+        let start = (t.buffer_offset() * t.dtype.size()) as u64;
         let len = t.byte_len();
         if len == 0 {
             return Ok(None);
@@ -335,7 +390,7 @@ impl Gpu {
 
     /// Copies `t` through `staging` (made by [`Gpu::staging_for`] for it) and reads it.
     fn download_via<T: Element>(&self, t: &Tensor, staging: &wgpu::Buffer) -> Result<Vec<T>> {
-        let start = (t.offset * t.dtype.size()) as u64;
+        let start = (t.buffer_offset() * t.dtype.size()) as u64;
         let len = t.byte_len();
         let (a, b) = (start / 4 * 4, (start + len).div_ceil(4) * 4);
         let mut enc = self.device.create_command_encoder(&Default::default());

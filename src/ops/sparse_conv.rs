@@ -107,6 +107,12 @@ impl SparseConvDesc {
     }
 }
 
+/// The largest storage binding and the alignment a window's start is rounded down to.
+fn binding_room(gpu: &Gpu) -> (u64, u64) {
+    let l = gpu.limits();
+    (l.max_storage_buffer_binding_size as u64, (l.min_storage_buffer_offset_alignment as u64).max(16))
+}
+
 /// Keys must fit u32 below [`EMPTY`] (and the radix sort's key width).
 fn key_bits(op: &'static str, shape: [usize; 3]) -> Result<u32> {
     let volume = shape.iter().product::<usize>();
@@ -127,6 +133,8 @@ pub struct NeighbourMap {
     out_shape: [usize; 3],
     cap_in: usize,
     cap_out: usize,
+    chunk_rows: usize,
+    chunks: usize,
     out_coords: Tensor,
     counts: Tensor,
     nbr: Tensor,
@@ -151,6 +159,8 @@ struct Plan {
 pub const PLAN_TILE_ROWS: usize = 64;
 /// The most taps a plan's u32 masks hold; larger kernels run every tap.
 pub const PLAN_MAX_TAPS: usize = 32;
+/// The most row chunks a map may have (a convolution dispatches once per chunk).
+pub const MAX_CHUNKS: usize = 64;
 
 impl NeighbourMap {
     /// Prepares the map of `desc` over the sites `coords [cap_in, 4]` i32 `(0, z, y, x)` (the first
@@ -166,6 +176,23 @@ impl NeighbourMap {
         count: Count,
         in_shape: [usize; 3],
         cap_out: Option<usize>,
+    ) -> Result<NeighbourMap> {
+        NeighbourMap::new_chunked(gpu, desc, coords, count, in_shape, cap_out, None)
+    }
+
+    /// [`NeighbourMap::new`] with the output rows in chunks of `chunk_rows` (a positive multiple of
+    /// [`PLAN_TILE_ROWS`]; `None`: one chunk): a convolution on the map writes each chunk's rows
+    /// through a binding of their own, so its output may exceed one storage binding. The tap-sorted
+    /// order keeps every chunk's rows within the chunk (rows sorted by chunk, then tap mask), so the
+    /// results are the unchunked map's bit for bit. See [`NeighbourMap::chunk_rows_for`].
+    pub fn new_chunked(
+        gpu: &Gpu,
+        desc: SparseConvDesc,
+        coords: &Tensor,
+        count: Count,
+        in_shape: [usize; 3],
+        cap_out: Option<usize>,
+        chunk_rows: Option<usize>,
     ) -> Result<NeighbourMap> {
         const OP: &str = "sparse_conv.map";
         let out_shape = desc.out_shape(in_shape)?;
@@ -188,11 +215,28 @@ impl NeighbourMap {
         };
         idx(OP, cap_in.max(1) * m.max(kvol))?;
         idx(OP, cap_out.max(1) * kvol)?;
+        let tap_sorted = kvol <= PLAN_MAX_TAPS;
+        let chunk_rows = match chunk_rows {
+            None => cap_out.max(1),
+            Some(r) if r > 0 && r.is_multiple_of(PLAN_TILE_ROWS) => {
+                r.min(cap_out.max(1).next_multiple_of(PLAN_TILE_ROWS))
+            }
+            Some(r) => return shape_err(OP, format!("chunk rows {r} must be a positive multiple of {PLAN_TILE_ROWS}")),
+        };
+        let chunks = cap_out.max(1).div_ceil(chunk_rows);
+        let chunk_bits = usize::BITS - (chunks - 1).leading_zeros();
+        if chunks > MAX_CHUNKS || (tap_sorted && chunks > 1 && kvol + chunk_bits as usize > 32) {
+            return shape_err(
+                OP,
+                format!("{chunks} row chunks of {chunk_rows} (at most {MAX_CHUNKS}, within 32 key bits)"),
+            );
+        }
+        idx(OP, chunk_rows)?;
         let n_cand = cap_in * m;
         let source = CountSource::new(gpu, OP, count, cap_in)?;
         let count_t = source.tensor.clone();
-        // n_out, queries, dropped, candidates, non-empty pairs.
-        let counts = gpu.zeros(&[8], DType::U32)?;
+        // n_out, queries, dropped, candidates, non-empty pairs, then from 8 the rows of each chunk on.
+        let counts = gpu.zeros(&[8 + chunks], DType::U32)?;
         let out_count = counts.view(0, &[1])?;
         let query_count = counts.view(1, &[1])?;
         let cand_count = counts.view(3, &[1])?;
@@ -203,7 +247,7 @@ impl NeighbourMap {
             p.extend([desc.kernel[0], desc.kernel[1], desc.kernel[2], m]);
             p.extend([desc.stride[0], desc.stride[1], desc.stride[2], reach[1]]);
             p.extend([desc.padding[0], desc.padding[1], desc.padding[2], reach[2]]);
-            p.extend([0; 4]);
+            p.extend([0, 0, chunk_rows, chunks]);
             let mut p: Vec<u32> = p.into_iter().map(|v| v as u32).collect();
             p[11] = mode;
             p
@@ -301,7 +345,6 @@ impl NeighbourMap {
         let nbr = gpu.zeros(&[cap_out.max(1), kvol], DType::U32)?;
         let n_pairs = cap_out.max(1) * kvol;
         // The queries are dead after the lookup: their buffer then holds the plan.
-        let tap_sorted = kvol <= PLAN_MAX_TAPS;
         let (perm_off, masks_off) = (n_pairs, n_pairs + cap_out.max(1));
         let plan_len = if tap_sorted { masks_off + cap_out.max(1).div_ceil(PLAN_TILE_ROWS) } else { n_pairs };
         idx(OP, plan_len)?;
@@ -331,7 +374,8 @@ impl NeighbourMap {
                 &[&counts, &nbr, &row_masks, &row_ids],
                 outs.grid(gpu, 1, 1, 256)?,
             )?);
-            let sorter = RadixSort::new(gpu, cap_out.max(1), kvol.max(1) as u32)?;
+            let key_bits = kvol.max(1) as u32 + if chunks > 1 { chunk_bits } else { 0 };
+            let sorter = RadixSort::new(gpu, cap_out.max(1), key_bits)?;
             out_list.extend(sorter.kernels(gpu, &row_masks, &row_ids, Count::Device(&out_count))?.list);
             out_list.push(gpu.kernel(
                 "sparse_conv.sorted_rows",
@@ -361,6 +405,8 @@ impl NeighbourMap {
             out_shape,
             cap_in,
             cap_out,
+            chunk_rows,
+            chunks,
             out_coords,
             counts,
             nbr,
@@ -400,6 +446,28 @@ impl NeighbourMap {
     }
     pub fn cap_out(&self) -> usize {
         self.cap_out
+    }
+    /// Output rows per chunk (see [`NeighbourMap::new_chunked`]); the last chunk may hold fewer.
+    pub fn chunk_rows(&self) -> usize {
+        self.chunk_rows
+    }
+    /// Row chunks: `ceil(cap_out / chunk_rows)`, 1 for an unchunked map.
+    pub fn chunks(&self) -> usize {
+        self.chunks
+    }
+    /// One u32: the output rows of chunk `c` and after, `n_out - min(n_out, c * chunk_rows)` (the
+    /// count of chunk `c`'s rows once clamped to [`NeighbourMap::chunk_rows`]).
+    pub fn chunk_count(&self, c: usize) -> Result<Tensor> {
+        match c < self.chunks {
+            true => self.counts.view(8 + c, &[1]),
+            false => shape_err("sparse_conv.map", format!("chunk {c} of {}", self.chunks)),
+        }
+    }
+    /// The largest chunk rows (a multiple of [`PLAN_TILE_ROWS`]) whose rows of `channels` f32 fit one
+    /// storage binding at any offset: the chunk size for maps whose layers write `channels` outputs.
+    pub fn chunk_rows_for(gpu: &Gpu, channels: usize) -> usize {
+        let (max, align) = binding_room(gpu);
+        ((max - align) / (4 * channels.max(1)) as u64) as usize / PLAN_TILE_ROWS * PLAN_TILE_ROWS
     }
     /// The output sites `[cap_out, 4]` i32 `(0, z, y, x)`: the input coords themselves for a
     /// submanifold map, else ascending by key.
@@ -451,6 +519,7 @@ pub struct SparseConv3d {
     bias: Option<Tensor>,
     core: MatmulCore,
     skip_taps: bool,
+    x_split_rows: Option<usize>,
 }
 
 impl SparseConv3d {
@@ -496,6 +565,7 @@ impl SparseConv3d {
             bias: bias.map(|b| gpu.upload(&b, &[cout])).transpose()?,
             core: MatmulCore::for_gpu(gpu),
             skip_taps: true,
+            x_split_rows: None,
         })
     }
 
@@ -509,6 +579,13 @@ impl SparseConv3d {
     /// or to run all of them in the map's row order (the reference for benches and tests: same results).
     pub fn with_tap_skipping(mut self, skip: bool) -> SparseConv3d {
         self.skip_taps = skip;
+        self
+    }
+
+    /// Reads the input's rows from `rows` on through a second binding (default: where one binding
+    /// ends, none when the input fits one): tests force small splits; results are the same bit for bit.
+    pub fn with_input_split(mut self, rows: Option<usize>) -> SparseConv3d {
+        self.x_split_rows = rows;
         self
     }
 
@@ -535,59 +612,112 @@ impl SparseConv3d {
         }
         let mut epi = epi.clone();
         epi.bias = self.bias.clone();
-        let out_count = map.out_count();
-        let vec4 = self.cin.is_multiple_of(4) && x.offset().is_multiple_of(4);
+        let (max_binding, align) = binding_room(gpu);
+        let fits = |t: &Tensor| t.buffer().size() <= max_binding;
+        // The input's rows in at most two bindings: rows below x_split in the first.
+        let x_split = match self.x_split_rows {
+            Some(r) => r.min(map.cap_in),
+            None if fits(x) => map.cap_in,
+            None => (((max_binding - align) / (4 * self.cin) as u64) as usize).min(map.cap_in),
+        };
+        if map.cap_in - x_split > x_split.max(1) {
+            return shape_err(OP, format!("input of {} rows needs more than two bindings of {x_split}", map.cap_in));
+        }
+        let (x_lo, x_hi) = if x_split == map.cap_in && fits(x) {
+            (x.clone(), x.clone())
+        } else {
+            let lo = gpu.binding_window(&x.view(0, &[x_split.max(1).min(map.cap_in) * self.cin])?)?;
+            let hi = match map.cap_in > x_split {
+                true => gpu.binding_window(&x.view(x_split * self.cin, &[(map.cap_in - x_split) * self.cin])?)?,
+                false => lo.clone(),
+            };
+            (lo, hi)
+        };
+        let vec4 = self.cin.is_multiple_of(4) && x_lo.offset().is_multiple_of(4) && x_hi.offset().is_multiple_of(4);
         let plan = map.plan().filter(|_| self.skip_taps);
         let (rows_t, perm_off, masks_off) = plan.unwrap_or((map.neighbours(), 0, 0));
-        let params = [
-            self.cin,
-            self.cout,
-            coutp,
-            kvol,
-            map.cap_in,
-            map.cap_out,
-            out_count.offset(),
-            x.offset(),
-            out.offset(),
-            epi.res_offset(),
-            perm_off,
-            masks_off,
-        ]
-        .into_iter()
-        .map(|v| idx(OP, v))
-        .collect::<Result<Vec<u32>>>()?;
         idx(OP, map.cap_in * self.cin + 4)?;
-        let rows = CountSource::new(gpu, OP, Count::Device(&out_count), map.cap_out)?;
-        // 64 x 64 output tiles: ceil(rows / 64) * tiles along the channels.
-        let grid = rows.grid(gpu, 64, self.cout.div_ceil(64), 1)?;
         let label = format!("sparse_conv {:?} {}->{} ({:?})", self.desc.kernel, self.cin, self.cout, self.core);
-        let k = epilogue_kernel_with(
-            gpu,
-            OP,
-            label,
-            SHADERS.get(self.core),
-            vec![("A_VEC4", vec4 as u32 as f64), ("SKIP_TAPS", plan.is_some() as u32 as f64)],
-            &params,
-            [x, &self.weight, out],
-            &epi,
-            self.cout,
-            grid,
-            &[rows_t, &out_count],
-        )?;
-        // Useful work: the non-empty (output, tap) pairs (what a tile runs past them multiplies zeros).
-        let flops = match map.tap_sorted() {
-            true => Flops::PerRow {
-                per_row: 2 * (self.cin * self.cout) as u64,
-                rows: map.pairs(),
-                max_rows: (map.cap_out * kvol) as u64,
-            },
-            false => Flops::PerRow {
-                per_row: 2 * (self.cin * self.cout * kvol) as u64,
-                rows: out_count,
-                max_rows: map.cap_out as u64,
-            },
-        };
-        rows.finish(gpu, vec![k.with_flops(flops)])
+        let whole = map.chunks() == 1 && fits(out) && epi.residual.as_ref().is_none_or(|(r, _)| fits(r));
+        let mut parts = Vec::new();
+        for c in 0..map.chunks() {
+            // The chunk's output rows (and the residual's) through a binding of their own.
+            let row0 = c * map.chunk_rows();
+            let rows_c = map.chunk_rows().min(map.cap_out - row0.min(map.cap_out)).max(1);
+            let window = |t: &Tensor| -> Result<Tensor> {
+                match whole {
+                    true => Ok(t.clone()),
+                    false => gpu.binding_window(&t.view(row0 * self.cout, &[rows_c.min(map.cap_out) * self.cout])?),
+                }
+            };
+            let out_c = window(out)?;
+            let mut epi_c = epi.clone();
+            if let Some((r, at)) = &epi.residual {
+                epi_c.residual = Some((window(r)?, *at));
+            }
+            let count_c = match map.chunks() {
+                1 => map.out_count(),
+                _ => map.chunk_count(c)?,
+            };
+            let params = [
+                self.cin,
+                self.cout,
+                coutp,
+                kvol,
+                map.cap_in,
+                map.cap_out,
+                count_c.offset(),
+                x_lo.offset(),
+                out_c.offset(),
+                epi_c.res_offset(),
+                perm_off,
+                masks_off,
+                x_split,
+                x_hi.offset(),
+                row0,
+                rows_c,
+            ]
+            .into_iter()
+            .map(|v| idx(OP, v))
+            .collect::<Result<Vec<u32>>>()?;
+            let rows = CountSource::new(gpu, OP, Count::Device(&count_c), rows_c)?;
+            // 64 x 64 output tiles: ceil(rows / 64) * tiles along the channels.
+            let grid = rows.grid(gpu, 64, self.cout.div_ceil(64), 1)?;
+            let label = match map.chunks() {
+                1 => label.clone(),
+                n => format!("{label} rows {c}/{n}"),
+            };
+            let k = epilogue_kernel_with(
+                gpu,
+                OP,
+                label,
+                SHADERS.get(self.core),
+                vec![("A_VEC4", vec4 as u32 as f64), ("SKIP_TAPS", plan.is_some() as u32 as f64)],
+                &params,
+                [&x_lo, &self.weight, &out_c],
+                &epi_c,
+                self.cout,
+                grid,
+                &[rows_t, &count_c, &x_hi],
+            )?;
+            // Useful work: the non-empty (output, tap) pairs (what a tile runs past them multiplies
+            // zeros), all on the first chunk's kernel.
+            let flops = match (c, map.tap_sorted()) {
+                (0, true) => Flops::PerRow {
+                    per_row: 2 * (self.cin * self.cout) as u64,
+                    rows: map.pairs(),
+                    max_rows: (map.cap_out * kvol) as u64,
+                },
+                (0, false) => Flops::PerRow {
+                    per_row: 2 * (self.cin * self.cout * kvol) as u64,
+                    rows: map.out_count(),
+                    max_rows: map.cap_out as u64,
+                },
+                _ => Flops::Uncounted,
+            };
+            parts.push(rows.finish(gpu, vec![k.with_flops(flops)])?);
+        }
+        Ok(Passes::chain(parts))
     }
 }
 

@@ -58,7 +58,7 @@ fn shared_activations_give_the_same_bits_in_less_memory() {
     assert_ne!(want[0].0, want[1].0, "frame B is another frame");
 
     let gpu = Gpu::new().unwrap();
-    let nan = DetectorOptions { share_activations: true, fill_shared: Some(0xffff_ffff) };
+    let nan = DetectorOptions { share_activations: true, fill_shared: Some(0xffff_ffff), ..Default::default() };
     let mut shared = build(&gpu, &g, nan, ps[0] + 100);
     let built = gpu.memory_report(10);
     let got = run_all(&shared, &gpu);
@@ -133,6 +133,6 @@ fn corruption_on_shared_activations() {
     let (clean, noisy) = run(DetectorOptions::default());
     assert_ne!(noisy[0], clean, "the corruption changes the detections");
     assert_ne!(noisy[0], noisy[1], "a new draw per frame");
-    let nan = DetectorOptions { share_activations: true, fill_shared: Some(0xffff_ffff) };
+    let nan = DetectorOptions { share_activations: true, fill_shared: Some(0xffff_ffff), ..Default::default() };
     assert_eq!(run(nan), (clean, noisy), "shared vs unshared activations under the corruption");
 }

@@ -357,7 +357,7 @@ impl Session {
         let placeholder = Detector::rig_for(&cfg, first)?;
         // The debugging outputs read the frame's intermediates back: they need unshared buffers.
         let share_activations = args.dump.is_none() && args.bev_png.is_none();
-        let options = DetectorOptions { share_activations, fill_shared: None };
+        let options = DetectorOptions { share_activations, fill_shared: None, ..Default::default() };
         let mut detector = Detector::with_options(&gpu, cfg, &weights, placeholder, max_points.max(1), options)?;
         if let Some(c) = &args.corruption {
             detector.set_corruption(&gpu, Some(*c))?;

@@ -35,7 +35,7 @@ use crate::model::params::Params;
 use crate::model::profile::Stage;
 use crate::model::report::{FrameReport, FIXED_WORDS};
 use crate::model::sbdb::{Sbdb, SbdbCascadeRun};
-use crate::model::sparse_encoder::SparseEncoder;
+use crate::model::sparse_encoder::{SparseEncoder, DEFAULT_SITES_PER_100_VOXELS};
 use crate::model::svdb::{Svdb, SvdbRun};
 use crate::ops::box_decode::{Detections, ROW};
 use crate::ops::copy::copy;
@@ -94,11 +94,16 @@ pub struct DetectorOptions {
     /// With sharing: fill the shared buffers with this word once built (tests fill NaN bits, so
     /// that a tensor read before the frame writes it shows in the detections).
     pub fill_shared: Option<u32>,
+    /// The sparse encoder's strided maps hold at most this many output sites per 100 input voxels
+    /// (`max_voxels`); sites past it are dropped and counted in the frame report. `None`:
+    /// [`crate::model::sparse_encoder::DEFAULT_SITES_PER_100_VOXELS`].
+    pub encoder_sites_per_100_voxels: Option<usize>,
 }
 
 impl DetectorOptions {
     /// Activations shared: what a deployment runs.
-    pub const SHARED: DetectorOptions = DetectorOptions { share_activations: true, fill_shared: None };
+    pub const SHARED: DetectorOptions =
+        DetectorOptions { share_activations: true, fill_shared: None, encoder_sites_per_100_voxels: None };
 }
 
 /// The prepared detector for one config, weights and camera rig.
@@ -211,13 +216,14 @@ impl Detector {
         let voxel_count = voxelize.count();
         drop(scope);
         let scope = gpu.scope("encoder");
-        let encoder = SparseEncoder::new(
+        let encoder = SparseEncoder::with_site_capacity(
             gpu,
             &cfg,
             weights,
             voxelize.coords(),
             voxelize.features(),
             Count::Device(&voxel_count),
+            options.encoder_sites_per_100_voxels.unwrap_or(DEFAULT_SITES_PER_100_VOXELS),
         )?;
         let bev = match encoder.outputs().last() {
             Some((name, t)) if name == "encoder_bev" => t.clone(),

@@ -39,34 +39,68 @@ pub struct SparseEncoder {
     _layers: Vec<SparseConv3d>,
     /// `conv_input`, then the output of every stage (after its down convolution), then the BEV output.
     outputs: Vec<(String, SparseTensor)>,
+    /// The most output sites of a strided map.
+    site_cap: usize,
 }
 
+/// The default capacity of every strided map, in output sites per 100 input voxels (`max_voxels`):
+/// the nuScenes bench frame (250 000 points, 160 000 voxels) has 2.33 and 2.22 sites per voxel after
+/// the first two down convolutions (373 459 and 355 856; the later maps are bounded by their grids),
+/// so 3.2 (512 000 sites) leaves 37 % and 44 % room; the config's peak GPU memory then is 1404 MiB
+/// (each 0.1 more costs ~19 MiB; at most 1.5e9 bytes up to ~3.3).
+pub const DEFAULT_SITES_PER_100_VOXELS: usize = 320;
+
 /// The rows a strided map may keep: every output its inputs can reach (an input site feeds at most
-/// `ceil(k / s)` outputs per axis), at most the grid, within the largest storage binding (the sites
-/// past it are counted in [`SparseEncoder::dropped`]).
-fn strided_cap(gpu: &Gpu, desc: &SparseConvDesc, cap_in: usize, out_shape: [usize; 3], channels: usize) -> usize {
+/// `ceil(k / s)` outputs per axis), at most the grid, at most `site_cap`, with its neighbour table in
+/// one storage binding and its features (`channels` f32 per row) in two (the convolutions split
+/// larger tensors by row, see `ops::sparse_conv`). Sites past it are counted in
+/// [`SparseEncoder::dropped`].
+fn strided_cap(
+    gpu: &Gpu,
+    desc: &SparseConvDesc,
+    cap_in: usize,
+    out_shape: [usize; 3],
+    channels: usize,
+    site_cap: usize,
+) -> usize {
     let reach: usize = (0..3).map(|a| desc.kernel[a].div_ceil(desc.stride[a])).product();
     // The next stage's submanifold map has this capacity too.
     let words = NeighbourMap::row_words(desc).max(NeighbourMap::row_words(&SparseConvDesc::subm(3)));
-    let limit = gpu.limits().max_storage_buffer_binding_size as usize / (4 * words.max(channels));
-    (cap_in * reach).min(out_shape.iter().product()).min(limit).max(1)
+    let table_limit = gpu.limits().max_storage_buffer_binding_size as usize / (4 * words);
+    let feature_limit = 2 * NeighbourMap::chunk_rows_for(gpu, channels);
+    (cap_in * reach).min(out_shape.iter().product()).min(table_limit).min(feature_limit).min(site_cap).max(1)
 }
 
-/// Three feature buffers the residual blocks of every stage share (each as large as the largest
-/// stage needs): `conv1` writes the first, `conv2` (+ the block input) alternates between the other
-/// two, so a stage of any depth holds three buffers instead of two per block.
+/// Row chunks for a map whose layers write `channels` features: `None` (one chunk) when its rows
+/// fit one storage binding.
+fn chunk_rows(gpu: &Gpu, cap: usize, channels: usize) -> Option<usize> {
+    let rows = NeighbourMap::chunk_rows_for(gpu, channels);
+    (cap > rows).then_some(rows)
+}
+
+/// The residual blocks' feature buffers. Without an activation pool: three buffers every stage
+/// shares (each as large as the largest stage needs): `conv1` writes the first, `conv2` (+ the block
+/// input) alternates between the other two, so a stage of any depth holds three buffers instead of
+/// two per block. With a pool open: a new pooled tensor per layer, which the pool packs by liveness
+/// (a stage then holds three of its own size at once, the stage input included, and none outside it).
 struct BlockScratch {
-    buffers: [Tensor; 3],
+    buffers: Option<[Tensor; 3]>,
 }
 
 impl BlockScratch {
     fn new(gpu: &Gpu, elems: usize) -> Result<BlockScratch> {
-        let t = || gpu.zeros(&[elems.max(1)], DType::F32);
-        Ok(BlockScratch { buffers: [t()?, t()?, t()?] })
+        if gpu.pool_is_open() {
+            return Ok(BlockScratch { buffers: None });
+        }
+        let t = || gpu.zeros_large(&[elems.max(1)], DType::F32);
+        Ok(BlockScratch { buffers: Some([t()?, t()?, t()?]) })
     }
     /// Buffer `i` as `[rows, channels]`.
-    fn view(&self, i: usize, rows: usize, channels: usize) -> Result<Tensor> {
-        self.buffers[i].view(0, &[rows, channels])
+    fn view(&self, gpu: &Gpu, i: usize, rows: usize, channels: usize) -> Result<Tensor> {
+        match &self.buffers {
+            Some(b) => b[i].view(0, &[rows, channels]),
+            None => gpu.zeros_large(&[rows, channels], DType::F32),
+        }
     }
 }
 
@@ -81,6 +115,21 @@ impl SparseEncoder {
         features: &Tensor,
         count: Count,
     ) -> Result<SparseEncoder> {
+        SparseEncoder::with_site_capacity(gpu, cfg, weights, coords, features, count, DEFAULT_SITES_PER_100_VOXELS)
+    }
+
+    /// [`SparseEncoder::new`] with every strided map holding at most `sites_per_100_voxels * cap / 100`
+    /// output sites (`cap` the input voxels' capacity; also at most what its inputs can reach and its
+    /// grid): more room for dense frames costs memory (every stage's features and tables scale with it).
+    pub fn with_site_capacity(
+        gpu: &Gpu,
+        cfg: &Config,
+        weights: &dyn Params,
+        coords: &Tensor,
+        features: &Tensor,
+        count: Count,
+        sites_per_100_voxels: usize,
+    ) -> Result<SparseEncoder> {
         const OP: &str = "sparse_encoder";
         let d = &cfg.derived;
         let cap = coords.shape().first().copied().unwrap_or(0);
@@ -91,8 +140,15 @@ impl SparseEncoder {
             );
         }
         let p = "pts_middle_encoder";
-        let mut enc =
-            SparseEncoder { maps: vec![], passes: vec![], maps_before: vec![], _layers: vec![], outputs: vec![] };
+        let site_cap = (cap * sites_per_100_voxels).div_ceil(100);
+        let mut enc = SparseEncoder {
+            maps: vec![],
+            passes: vec![],
+            maps_before: vec![],
+            _layers: vec![],
+            outputs: vec![],
+            site_cap,
+        };
         let subm = SparseConvDesc::subm(3);
 
         // The input voxels' map, shared by conv_input and stage 1's blocks.
@@ -123,7 +179,7 @@ impl SparseEncoder {
                 if let Some(down) = &st.down {
                     let desc = SparseConvDesc::strided([3; 3], [2; 3], down.padding_zyx);
                     let out_shape = desc.out_shape(shape)?;
-                    rows = strided_cap(gpu, &desc, rows, out_shape, down.channels);
+                    rows = strided_cap(gpu, &desc, rows, out_shape, down.channels, site_cap);
                     shape = out_shape;
                 }
             }
@@ -134,16 +190,18 @@ impl SparseEncoder {
         for (i, st) in d.encoder.iter().enumerate() {
             let sp = format!("{p}.encoder_layers.encoder_layer{}", i + 1);
             if i > 0 {
-                let map = NeighbourMap::new(gpu, subm, &x.coords, Count::Device(&x.count), x.shape, None)?;
+                let rows = chunk_rows(gpu, x.coords.shape()[0], st.channels);
+                let map =
+                    NeighbourMap::new_chunked(gpu, subm, &x.coords, Count::Device(&x.count), x.shape, None, rows)?;
                 enc.maps.push(map);
             }
             let rows = x.coords.shape()[0];
             for j in 0..st.basic_blocks {
                 let b = format!("{sp}.{j}");
-                let y = scratch.view(0, rows, st.channels)?;
+                let y = scratch.view(gpu, 0, rows, st.channels)?;
                 enc.conv_bn_into(gpu, weights, &format!("{b}.conv1"), &format!("{b}.bn1"), subm, &x, None, &y)?;
                 let mid = SparseTensor { features: y, ..x.clone() };
-                let z = scratch.view(1 + j % 2, rows, st.channels)?;
+                let z = scratch.view(gpu, 1 + j % 2, rows, st.channels)?;
                 enc.conv_bn_into(gpu, weights, &format!("{b}.conv2"), &format!("{b}.bn2"), subm, &mid, Some(&x), &z)?;
                 x.features = z;
             }
@@ -174,8 +232,10 @@ impl SparseEncoder {
     ) -> Result<SparseTensor> {
         let out_shape = desc.out_shape(x.shape)?;
         let cap_in = x.coords.shape()[0];
-        let cap_out = strided_cap(gpu, &desc, cap_in, out_shape, cout);
-        let map = NeighbourMap::new(gpu, desc, &x.coords, Count::Device(&x.count), x.shape, Some(cap_out))?;
+        let cap_out = strided_cap(gpu, &desc, cap_in, out_shape, cout, self.site_cap);
+        let rows = chunk_rows(gpu, cap_out, cout);
+        let map =
+            NeighbourMap::new_chunked(gpu, desc, &x.coords, Count::Device(&x.count), x.shape, Some(cap_out), rows)?;
         let (coords, count) = (map.out_coords().clone(), map.out_count());
         self.maps.push(map);
         let features = self.conv(gpu, weights, prefix, desc, x, None)?;
@@ -209,7 +269,7 @@ impl SparseEncoder {
     ) -> Result<Tensor> {
         let cout = weights.tensor(&format!("{conv}.weight"))?.0[0];
         let map = self.maps.last().expect("a map precedes every layer");
-        let out = gpu.zeros(&[map.cap_out(), cout], DType::F32)?;
+        let out = gpu.zeros_large(&[map.cap_out(), cout], DType::F32)?;
         self.conv_bn_into(gpu, weights, conv, bn, desc, x, residual, &out)?;
         Ok(out)
     }

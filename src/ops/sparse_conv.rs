@@ -613,7 +613,8 @@ impl SparseConv3d {
         let mut epi = epi.clone();
         epi.bias = self.bias.clone();
         let (max_binding, align) = binding_room(gpu);
-        let fits = |t: &Tensor| t.buffer().size() <= max_binding;
+        // Whether a tensor's buffer (a pooled one's future buffer: its storage) binds whole.
+        let fits = |t: &Tensor| (t.capacity() * t.dtype().size()) as u64 <= max_binding;
         // The input's rows in at most two bindings: rows below x_split in the first.
         let x_split = match self.x_split_rows {
             Some(r) => r.min(map.cap_in),

@@ -12,11 +12,12 @@
 // stored), then at masks_off one u32 per 64 sorted rows, the union of their tap masks. A tile then runs
 // only the K steps of its taps (mm_k_next): the skipped products are all zero, so the sums over k keep
 // their order and their value bit for bit.
-// Row split (tensors larger than one storage binding): input rows j < x_split are read from x (at
-// x_off), the rest from x_hi (row j at x_hi_off + (j - x_split) * cin). One dispatch writes one chunk
-// of the map's rows: GEMM rows m are the (sorted) rows row0 + m, M = min(count[count_off], rows) (the
-// map's count of rows from row0 on), and out / res are bound as the chunk's window, its row
-// row0 + r at out_off + r * cout (the map keeps a chunk's sorted rows within the chunk's sites).
+// Row split (tensors larger than one storage binding): with X_SPLIT, input rows j < x_split are
+// read from x (at x_off), the rest from x_hi (row j at x_hi_off + (j - x_split) * cin). One dispatch
+// writes one chunk of the map's rows: GEMM rows m are the (sorted) rows row0 + m, M =
+// min(count[count_off], rows) (the map's count of rows from row0 on), and out / res are bound as the
+// chunk's window, its row row0 + r at out_off + r * cout (the map keeps a chunk's sorted rows within
+// the chunk's sites).
 
 const EMPTY: u32 = 0xFFFFFFFFu;
 
@@ -28,6 +29,8 @@ struct Params {
 }
 
 override SKIP_TAPS: bool = false;
+// Whether x_hi holds rows (else every row is in x: the kernel reads x alone, as before the split).
+override X_SPLIT: bool = false;
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;
@@ -69,7 +72,7 @@ fn mm_k_next(g: u32, m0: u32, rows: u32, k: u32) -> u32 {
 // The vec4 holding element e of input row j (x or x_hi by row).
 // Absent rows (EMPTY) take the x path too: their value is discarded, and with no split every lane agrees.
 fn x_lo(j: u32) -> bool {
-    return j < p.x_split || j >= p.cap_in;
+    return !X_SPLIT || j < p.x_split || j >= p.cap_in;
 }
 
 fn x_at(j: u32, e: u32) -> vec4<f32> {

@@ -19,6 +19,15 @@
 //! union's taps and stores each sorted row at its own site. The skipped products are exact zeros and
 //! the remaining ones are summed in the same k order, so the results are the dense kernel's, bit for bit.
 //!
+//! Row split: a map built with row chunks ([`NeighbourMap::new_chunked`], chunk rows a multiple of
+//! [`PLAN_TILE_ROWS`]) sorts its rows by (chunk, tap mask), so each chunk's sorted rows are its own
+//! sites; a convolution on it runs one dispatch per chunk with the chunk's output (and residual) rows
+//! bound as a window of their own ([`Gpu::binding_window`]: the start rounded down to
+//! `min_storage_buffer_offset_alignment`, the rest in the shader's offset), and reads an input larger
+//! than one binding through two windows split by row. Per row, the taps and sums are the unsplit
+//! kernel's, so the results are too, bit for bit. Tensors past one binding come from
+//! [`Gpu::zeros_large`]; the map's own tables (neighbours, plan) must still fit one binding each.
+//!
 //! Strided output sites are in ascending order of their linearised key `(z * H + y) * W + x` (spconv 2.x
 //! also sorts its unique output keys), whatever the order of the inputs. Counts stay on the GPU: the
 //! input count is read from a u32 ([`Count::Device`]) and the output count is a u32 the map writes,
@@ -693,7 +702,11 @@ impl SparseConv3d {
                 OP,
                 label,
                 SHADERS.get(self.core),
-                vec![("A_VEC4", vec4 as u32 as f64), ("SKIP_TAPS", plan.is_some() as u32 as f64)],
+                vec![
+                    ("A_VEC4", vec4 as u32 as f64),
+                    ("SKIP_TAPS", plan.is_some() as u32 as f64),
+                    ("X_SPLIT", (x_split < map.cap_in) as u32 as f64),
+                ],
                 &params,
                 [&x_lo, &self.weight, &out_c],
                 &epi_c,

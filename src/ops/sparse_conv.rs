@@ -116,7 +116,9 @@ impl SparseConvDesc {
     }
 }
 
-/// The largest storage binding and the alignment a window's start is rounded down to.
+/// The largest storage binding and the alignment a window's start is rounded down to: a window of
+/// `n` bytes binds at most `n + align + 8` (its start rounded down, its end up to 16 bytes), so rows
+/// of at most `max - 2 * align` bytes always fit.
 fn binding_room(gpu: &Gpu) -> (u64, u64) {
     let l = gpu.limits();
     (l.max_storage_buffer_binding_size as u64, (l.min_storage_buffer_offset_alignment as u64).max(16))
@@ -476,7 +478,7 @@ impl NeighbourMap {
     /// storage binding at any offset: the chunk size for maps whose layers write `channels` outputs.
     pub fn chunk_rows_for(gpu: &Gpu, channels: usize) -> usize {
         let (max, align) = binding_room(gpu);
-        ((max - align) / (4 * channels.max(1)) as u64) as usize / PLAN_TILE_ROWS * PLAN_TILE_ROWS
+        ((max - 2 * align) / (4 * channels.max(1)) as u64) as usize / PLAN_TILE_ROWS * PLAN_TILE_ROWS
     }
     /// The output sites `[cap_out, 4]` i32 `(0, z, y, x)`: the input coords themselves for a
     /// submanifold map, else ascending by key.
@@ -628,7 +630,7 @@ impl SparseConv3d {
         let x_split = match self.x_split_rows {
             Some(r) => r.min(map.cap_in),
             None if fits(x) => map.cap_in,
-            None => (((max_binding - align) / (4 * self.cin) as u64) as usize).min(map.cap_in),
+            None => (((max_binding - 2 * align) / (4 * self.cin) as u64) as usize).min(map.cap_in),
         };
         if map.cap_in - x_split > x_split.max(1) {
             return shape_err(OP, format!("input of {} rows needs more than two bindings of {x_split}", map.cap_in));

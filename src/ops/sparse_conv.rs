@@ -121,7 +121,7 @@ impl SparseConvDesc {
 /// of at most `max - 2 * align` bytes always fit.
 fn binding_room(gpu: &Gpu) -> (u64, u64) {
     let l = gpu.limits();
-    (l.max_storage_buffer_binding_size as u64, (l.min_storage_buffer_offset_alignment as u64).max(16))
+    (l.max_storage_buffer_binding_size, (l.min_storage_buffer_offset_alignment as u64).max(16))
 }
 
 /// Keys must fit u32 below [`EMPTY`] (and the radix sort's key width).

@@ -63,7 +63,7 @@ fn mm_k_next(g: u32, m0: u32, rows: u32, k: u32) -> u32 {
     for (var j = (p.row0 + m0) / 64u; j < end; j++) {
         mask |= nbr[p.masks_off + j];
     }
-    let t = div_small(k, p.cin);
+    let t = k / p.cin;
     let rest = mask >> t;
     if (rest == 0u) {
         return kk;
@@ -85,7 +85,7 @@ fn x_at(j: u32, e: u32) -> vec4<f32> {
 }
 
 fn load_a(g: u32, m: u32, k: u32) -> f32 {
-    let t = min(div_small(k, p.cin), p.kvol - 1u);
+    let t = min(k / p.cin, p.kvol - 1u);
     let j = neighbour(m, t);
     let e = k - t * p.cin;
     let base = select(p.x_hi_off + (j - p.x_split) * p.cin, p.x_off + j * p.cin, x_lo(j));
@@ -94,7 +94,7 @@ fn load_a(g: u32, m: u32, k: u32) -> f32 {
 }
 
 fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
-    let t = min(div_small(k, p.cin), p.kvol - 1u);
+    let t = min(k / p.cin, p.kvol - 1u);
     let j = neighbour(m, t);
     let v = x_at(j, k - t * p.cin);
     return select(vec4<f32>(0.0), v, j < p.cap_in && k < p.kvol * p.cin);

@@ -36,9 +36,7 @@
 use super::batch_norm::BatchNorm;
 use super::compact::Compact;
 use super::hash_table::HashTable;
-use super::matmul::{
-    epilogue_kernel_with, exact_div, idx, transpose_padded, Epilogue, MatmulCore, MatmulShaders, WeightStorage,
-};
+use super::matmul::{epilogue_kernel_with, idx, transpose_padded, Epilogue, MatmulCore, MatmulShaders, WeightStorage};
 use super::radix_sort::RadixSort;
 use super::scan::CountSource;
 use super::{run_check, Check, Count, Passes};
@@ -725,7 +723,6 @@ impl SparseConv3d {
                     ("A_VEC4", vec4 as u32 as f64),
                     ("SKIP_TAPS", plan.is_some() as u32 as f64),
                     ("X_SPLIT", (x_split < map.cap_in) as u32 as f64),
-                    exact_div(self.desc.kvol() * self.cin),
                     ("WT_F16", WeightStorage::of(OP, &self.weight)?.constant()),
                 ],
                 &params,

@@ -8,7 +8,11 @@
 //! taps ("skip"); the outputs must agree bit for bit. GFLOP/s count useful work only: 2 * cin * cout per
 //! (output, tap) pair whose input exists. Per layer the summary gives the non-empty share of the
 //! (output, tap) pairs and the taps a 64-row tile runs per row (all taps: 27; skip: its union's). The
-//! neighbour-map build is timed separately (one submission of all its passes, wall clock).
+//! neighbour-map build is timed separately (one submission of all its passes, wall clock). Each layer's
+//! "skip by tile height" runs the skipping kernel with every tile height it has (`with_tile_rows`: 64, 128,
+//! 256 rows on the 64-column tile; the narrow tile has 64), in turn round by round, best of 3. Two more cases
+//! are real sites: stages 3 and 4 of the `bevdilation bench` frame (96 -> 96, 192 -> 192), cropped in x to
+//! 40k and 25k sites (their density kept).
 //! First, on the CPU, the same counts for every 3x3x3 layer of the nuScenes encoder on two frames: the
 //! `synth` frame and the `bevdilation bench` frame (`SyntheticFrame`, 250k points, 15 % uniform noise).
 //! `cargo bench --bench sparse_conv`.
@@ -66,6 +70,8 @@ struct Case {
     map: NeighbourMap,
     /// Every tap in the map's row order, then skipping empty taps.
     convs: [Passes; 2],
+    /// Skipping empty taps with each tile height the layer has (forced through `with_tile_rows`).
+    tiles: Vec<(usize, Passes)>,
     pairs: usize,
     flops: f64,
     /// Taps a 64-row tile runs per row when it skips empty taps (the old kernel: 27).
@@ -116,6 +122,17 @@ fn setup(
         gpu.run(&c.kernels()).unwrap();
     }
     gpu.sync().unwrap();
+    let tile_out = gpu.zeros(&[map.cap_out(), cout], DType::F32).unwrap();
+    let tiles: Vec<(usize, Passes)> = [64, 128, 256]
+        .into_iter()
+        .filter_map(|r| {
+            let l = SparseConv3d::new(gpu, desc, cin, cout, &w, None, None).unwrap().with_tile_rows(Some(r));
+            l.kernels(gpu, &map, &x, &tile_out, &Epilogue::act(Act::Relu)).ok().map(|k| (r, k))
+        })
+        .collect();
+    for (_, k) in &tiles {
+        gpu.run(&k.kernels()).unwrap();
+    }
     let [a, b] = [0, 1].map(|i| gpu.download::<f32>(&outs[i]).unwrap());
     let same = a[..n_out * cout].iter().zip(&b[..n_out * cout]).all(|(u, v)| u.to_bits() == v.to_bits());
     assert!(same, "{name}: skipping empty taps changed the result");
@@ -132,7 +149,7 @@ fn setup(
     let tile_taps = run_taps as f64 / n_out as f64;
     let name = name.to_string();
     let [o0, o1] = outs;
-    Case { name, map, convs, pairs, flops, tile_taps, n_out, _tensors: vec![x, o0, o1] }
+    Case { name, map, convs, tiles, pairs, flops, tile_taps, n_out, _tensors: vec![x, o0, o1, tile_out] }
 }
 
 /// `n` surface-like sites of `shape` and their count on the GPU.
@@ -212,14 +229,18 @@ fn tile_taps(masks: &[u32], sorted: bool) -> f64 {
     run as f64 / masks.len() as f64
 }
 
-/// The non-empty share of (output, tap) pairs of every 3x3x3 layer of the nuScenes encoder on `points`.
-fn encoder_tap_stats(cfg: &Config, name: &str, points: &[f32]) {
+/// The non-empty share of (output, tap) pairs of every 3x3x3 layer of the nuScenes encoder on `points`;
+/// returns each stage's grid and sites (as the GPU's `[0, z, y, x]` rows).
+fn encoder_tap_stats(cfg: &Config, name: &str, points: &[f32]) -> Vec<([usize; 3], Vec<[i32; 4]>)> {
     let voxels = voxelize(points, &VoxelizeDesc::from_config(cfg));
     eprintln!("{name}: {} points, {} voxels", points.len() / cfg.lidar.point_features, voxels.coords.len());
     let mut sites: Vec<Site> = voxels.coords.iter().map(|c| [c[1], c[2], c[3]].map(i64::from)).collect();
     let mut shape = cfg.derived.sparse_shape.map(|v| v as i64);
     let mut layers = Vec::new();
+    let mut stages = Vec::new();
     for (i, st) in cfg.derived.encoder.iter().enumerate() {
+        let rows = sites.iter().map(|s| [0, s[0] as i32, s[1] as i32, s[2] as i32]).collect();
+        stages.push((shape.map(|v| v as usize), rows));
         let (_, masks, _) = tap_masks(&sites, shape, None);
         layers.push((format!("stage {} subm x{}", i + 1, 1 + 2 * st.basic_blocks - usize::from(i > 0)), masks));
         if let Some(down) = &st.down {
@@ -240,13 +261,25 @@ fn encoder_tap_stats(cfg: &Config, name: &str, points: &[f32]) {
             tile_taps(&masks, true),
         );
     }
+    stages
+}
+
+/// The sites of `sites` with the `n` smallest x (ties at the cut kept out), as a GPU site list and count: a
+/// crop that keeps the frame's density.
+fn crop_x(gpu: &Gpu, sites: &[[i32; 4]], n: usize) -> (Tensor, Tensor) {
+    let mut xs: Vec<i32> = sites.iter().map(|s| s[3]).collect();
+    xs.sort_unstable();
+    let cut = xs[n.min(xs.len() - 1)];
+    let kept: Vec<i32> = sites.iter().filter(|s| s[3] < cut).flatten().copied().collect();
+    let k = kept.len() / 4;
+    (gpu.upload(&kept, &[k, 4]).unwrap(), gpu.upload(&[k as u32], &[1]).unwrap())
 }
 
 fn bench(c: &mut Criterion) {
     let cfg = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/bevdilation-nuscenes.json")).unwrap();
     let scene = Scene::random(&cfg, &SceneParams::default(), 1).unwrap();
     encoder_tap_stats(&cfg, "synth frame", &scan(&scene, &LidarParams::default(), 1).points);
-    encoder_tap_stats(&cfg, "bench frame", &SyntheticFrame::new(&cfg, 250_000, 1).unwrap().points);
+    let stages = encoder_tap_stats(&cfg, "bench frame", &SyntheticFrame::new(&cfg, 250_000, 1).unwrap().points);
     let gpu = Gpu::new().expect("a GPU adapter");
     eprintln!("adapter: {:?}", gpu);
     let subm = SparseConvDesc::subm(3);
@@ -258,13 +291,20 @@ fn bench(c: &mut Criterion) {
     let mut cases = vec![
         setup(&gpu, "subm3 100k 24->24", big, &c100k, &n100k, subm, 24, 24),
         setup(&gpu, "subm3 25k 192->192", [5, 180, 180], &c25k, &n25k, subm, 192, 192),
+        setup(&gpu, "subm3 25k 96->96", [5, 180, 180], &c25k, &n25k, subm, 96, 96),
         setup(&gpu, "down3/2 100k 24->48", big, &c100k, &n100k, down, 24, 48),
         setup(&gpu, "synth subm3 24->24", synth_shape, &synth, &n_synth, subm, 24, 24),
         setup(&gpu, "synth down3/2 24->48", synth_shape, &synth, &n_synth, down, 24, 48),
     ];
     let stage2_shape = down.out_shape(synth_shape).unwrap();
-    let (s2, n2) = (cases[4].map.out_coords().clone(), cases[4].map.out_count());
+    let synth_down = cases.iter().find(|c| c.name == "synth down3/2 24->48").expect("the synth down case");
+    let (s2, n2) = (synth_down.map.out_coords().clone(), synth_down.map.out_count());
     cases.push(setup(&gpu, "synth stage2 subm3 48->48", stage2_shape, &s2, &n2, subm, 48, 48));
+    // Stages 3 and 4 of the bench frame (96 and 192 channels, the encoder's heaviest layers), cropped in x.
+    let (c3, n3) = crop_x(&gpu, &stages[2].1, 40_000);
+    cases.push(setup(&gpu, "bench stage3 crop subm3 96->96", stages[2].0, &c3, &n3, subm, 96, 96));
+    let (c4, n4) = crop_x(&gpu, &stages[3].1, 25_000);
+    cases.push(setup(&gpu, "bench stage4 crop subm3 192->192", stages[3].0, &c4, &n4, subm, 192, 192));
     let mut group = c.benchmark_group("sparse_conv");
     group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4));
     let mut summary = Vec::new();
@@ -292,10 +332,19 @@ fn bench(c: &mut Criterion) {
         let total: f64 = times.iter().map(|t| t.ms).sum();
         let plan_share = 100.0 * times[plan_from..].iter().map(|t| t.ms).sum::<f64>() / total;
         let gflops = |ms: f64| case.flops / (ms * 1e-3) / 1e9;
+        // The tile heights in turn, round by round (machine drift hits them alike), best of 3.
+        let mut tile_ms = vec![f64::INFINITY; case.tiles.len()];
+        for _ in 0..3 {
+            for (i, (_, k)) in case.tiles.iter().enumerate() {
+                tile_ms[i] = tile_ms[i].min(best_wall_ms(&gpu, &k.kernels(), 1));
+            }
+        }
+        let tiles: Vec<String> =
+            case.tiles.iter().zip(&tile_ms).map(|((r, _), ms)| format!("{r} rows {ms:.1} ms")).collect();
         summary.push(format!(
             "{:>26}: {} rows, all taps {:.1} ms ({:.2} GFLOP/s useful), skip {:.1} ms ({:.2} GFLOP/s useful, {:.2}x; \
-             tiles run {:.1} of 27 taps per row); map build {map_ms:.1} ms wall ({} passes, the plan's \
-             {} {plan_share:.0} % of their time)",
+             tiles run {:.1} of 27 taps per row); skip by tile height: {}; map build {map_ms:.1} ms wall ({} \
+             passes, the plan's {} {plan_share:.0} % of their time)",
             case.name,
             case.n_out,
             ms[0],
@@ -304,6 +353,7 @@ fn bench(c: &mut Criterion) {
             gflops(ms[1]),
             ms[0] / ms[1],
             case.tile_taps,
+            tiles.join(", "),
             case.map.kernels().len(),
             times.len() - plan_from,
         ));

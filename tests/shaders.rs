@@ -24,23 +24,34 @@ fn generated_matmul_cores_match_their_generator() {
     let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let dir = std::env::temp_dir().join(format!("bevdilation-gen-matmul-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    for (rows, file) in
-        [(16, "matmul_subgroup.wgsl"), (32, "matmul_subgroup_tall.wgsl"), (64, "matmul_subgroup_256.wgsl")]
-    {
+    for (rows, cols, file) in [
+        (16, 64, "matmul_subgroup.wgsl"),
+        (32, 64, "matmul_subgroup_tall.wgsl"),
+        (64, 64, "matmul_subgroup_256.wgsl"),
+        (16, 32, "matmul_subgroup_narrow.wgsl"),
+    ] {
         let out = dir.join(file);
         let run = std::process::Command::new("python3")
             .arg(repo.join("tools/gen_matmul_subgroup.py"))
             .env("ROWS", rows.to_string())
+            .env("COLS", cols.to_string())
             .env("OUT", &out)
             .output();
         let Ok(run) = run else {
             eprintln!("skipped: python3 not found");
             return;
         };
-        assert!(run.status.success(), "gen_matmul_subgroup.py ROWS={rows}: {}", String::from_utf8_lossy(&run.stderr));
+        assert!(
+            run.status.success(),
+            "gen_matmul_subgroup.py ROWS={rows} COLS={cols}: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
         let want = std::fs::read_to_string(&out).unwrap();
         let have = std::fs::read_to_string(repo.join("shaders").join(file)).unwrap();
-        assert!(have == want, "shaders/{file} differs from what tools/gen_matmul_subgroup.py ROWS={rows} writes");
+        assert!(
+            have == want,
+            "shaders/{file} differs from what tools/gen_matmul_subgroup.py ROWS={rows} COLS={cols} writes"
+        );
     }
     std::fs::remove_dir_all(&dir).ok();
 }

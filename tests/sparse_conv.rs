@@ -12,7 +12,7 @@ use bevdilation::ops::batch_norm::BatchNorm;
 use bevdilation::ops::elementwise::Act;
 use bevdilation::ops::matmul::{Epilogue, MatmulCore, ResidualAt};
 use bevdilation::ops::sparse_conv::{NeighbourMap, SparseConv3d, SparseConvDesc, EMPTY, PLAN_TILE_ROWS};
-use bevdilation::ops::Count;
+use bevdilation::ops::{Count, Passes};
 use bevdilation::reference::sparse_conv as reference;
 use bevdilation::reference::{Rng, Tol};
 use bevdilation::{DType, Gpu, Tensor};
@@ -117,9 +117,13 @@ fn subm_random_sets() {
     // General odd kernels.
     check_layer(gpu, "subm [3,1,5] 6->4", shape, &sites, SparseConvDesc::subm_kernel([3, 1, 5]), 6, 4, false, 4);
     check_layer(gpu, "subm 5 4->3", shape, &sites[..120], SparseConvDesc::subm(5), 4, 3, false, 5);
-    // More than one 64-row tile and more than one 64-channel tile.
+    // More than one 64-row tile and more than one channel tile: 70 and 96 channels take the narrow (32-column)
+    // subgroup tile, 40 and 100 the 64-column one (MatmulShaders::for_cols).
     let many = reference::random_sites(&mut rng, [6, 30, 30], 1500);
     check_layer(gpu, "subm 3 12->70", [6, 30, 30], &many, SparseConvDesc::subm(3), 12, 70, false, 6);
+    check_layer(gpu, "subm 3 16->96", [6, 30, 30], &many, SparseConvDesc::subm(3), 16, 96, false, 7);
+    check_layer(gpu, "subm 3 8->40", [6, 30, 30], &many, SparseConvDesc::subm(3), 8, 40, false, 8);
+    check_layer(gpu, "subm 3 12->100", [6, 30, 30], &many, SparseConvDesc::subm(3), 12, 100, false, 9);
 }
 
 #[test]
@@ -424,7 +428,15 @@ fn tap_skipping_is_exact() {
     let cap = sites.len() + spare;
     let subm = SparseConvDesc::subm(3);
     let down = SparseConvDesc::strided([3; 3], [2; 3], [1; 3]);
-    let cases = [(subm, 24, 70, true), (subm, 16, 8, false), (subm, 5, 6, true), (down, 24, 12, false)];
+    // 70, 8, 6, 12 channels take the narrow tile, 128 and 64 the 64-column one (128: 256 rows by default).
+    let cases = [
+        (subm, 24, 70, true),
+        (subm, 16, 8, false),
+        (subm, 5, 6, true),
+        (down, 24, 12, false),
+        (subm, 12, 128, true),
+        (down, 8, 64, false),
+    ];
     for (g, core) in [(gpu(), "default core"), (common::gpu_without_subgroups(), "tiled core")] {
         let (ct, nt) = (upload_sites(g, &sites, spare), count(g, sites.len()));
         for (desc, cin, cout, with_res) in cases {
@@ -441,20 +453,48 @@ fn tap_skipping_is_exact() {
             }
             let layer =
                 |skip| SparseConv3d::new(g, desc, cin, cout, &w, None, Some(&bn)).unwrap().with_tap_skipping(skip);
-            let (dense_out, skip_out) = (
-                g.zeros(&[map.cap_out(), cout], DType::F32).unwrap(),
-                g.zeros(&[map.cap_out(), cout], DType::F32).unwrap(),
-            );
+            let zeros = || g.zeros(&[map.cap_out(), cout], DType::F32).unwrap();
+            let (dense_out, skip_out) = (zeros(), zeros());
             let dense = layer(false).kernels(g, &map, &x, &dense_out, &epi).unwrap();
             let skip = layer(true).kernels(g, &map, &x, &skip_out, &epi).unwrap();
+            // Skipping with every tile height the layer has (a taller tile runs its taller union of taps).
+            let tiles: Vec<(usize, Tensor, Passes)> = [64, 128, 256]
+                .into_iter()
+                .filter_map(|r| {
+                    let out = zeros();
+                    let k = layer(true).with_tile_rows(Some(r)).kernels(g, &map, &x, &out, &epi).ok()?;
+                    Some((r, out, k))
+                })
+                .collect();
+            let want_tiles = match (core, cout % 64) {
+                ("default core", 0) => 3,
+                _ => 1,
+            };
+            assert_eq!(tiles.len(), want_tiles, "{what}: tile heights");
+            // The default: 256 rows for SubM 128+ channels on this map of 1405 rows, the narrow tile where it saves columns.
+            let (_, rows, cols) = layer(true).tile(&map).unwrap();
+            let want = match (core, cout) {
+                ("default core", 128) if desc.subm => (256, 64),
+                ("default core", 128 | 64) => (64, 64),
+                ("default core", _) => (64, 32),
+                _ => (64, 64),
+            };
+            assert_eq!((rows, cols), want, "{what}: default tile");
             for n in [sites.len(), sites.len() / 3] {
                 g.write(&nt, &[n as u32]).unwrap();
-                run(g, &[map.kernels(), dense.kernels(), skip.kernels()]);
+                let mut lists = vec![map.kernels(), dense.kernels(), skip.kernels()];
+                lists.extend(tiles.iter().map(|(_, _, k)| k.kernels()));
+                run(g, &lists);
                 check_plan(g, &map, &format!("{what} count {n}"));
-                let (a, b): (Vec<f32>, Vec<f32>) = (g.download(&dense_out).unwrap(), g.download(&skip_out).unwrap());
+                let a: Vec<f32> = g.download(&dense_out).unwrap();
                 let rows = g.download::<u32>(&map.out_count()).unwrap()[0] as usize * cout;
-                let differ = (0..rows).filter(|&i| a[i].to_bits() != b[i].to_bits()).count();
-                assert_eq!(differ, 0, "{what} count {n}: values differ from the every-tap kernel's");
+                let outs = std::iter::once(("default tile".to_string(), &skip_out))
+                    .chain(tiles.iter().map(|(r, o, _)| (format!("{r}-row tile"), o)));
+                for (tile, out) in outs {
+                    let b: Vec<f32> = g.download(out).unwrap();
+                    let differ = (0..rows).filter(|&i| a[i].to_bits() != b[i].to_bits()).count();
+                    assert_eq!(differ, 0, "{what} count {n}, {tile}: values differ from the every-tap kernel's");
+                }
                 assert!(a[..rows].iter().any(|&v| v != 0.0), "{what}: some output");
             }
             // Against the reference too (the dense path is checked by the other tests).
@@ -593,4 +633,19 @@ fn row_split_is_exact() {
     let layer = SparseConv3d::new(gpu, subm, 8, 8, &vec![0.0; 8 * 27 * 8], None, None).unwrap();
     let three = layer.with_input_split(Some(cap / 3)).kernels(gpu, &map, &x, &out, &Epilogue::default());
     assert!(three.is_err(), "an input needing three bindings");
+}
+
+#[test]
+fn narrow_tile_choice() {
+    // The 32-column subgroup tile runs where it computes fewer columns than 64-column tiles (cout mod 64 in
+    // 1..=32); the workgroup-memory core has one width. The layers above run both widths against the reference.
+    use bevdilation::ops::sparse_conv::SHADERS;
+    for (cout, cols) in
+        [(1, 32), (24, 32), (32, 32), (33, 64), (48, 64), (64, 64), (70, 32), (96, 32), (100, 64), (192, 64)]
+    {
+        let (shader, got) = SHADERS.for_cols(MatmulCore::Subgroup, cout);
+        assert_eq!(got, cols, "cout {cout}");
+        assert_eq!(shader.name.ends_with("+subgroup_narrow"), cols == 32, "cout {cout}: {}", shader.name);
+        assert_eq!(SHADERS.for_cols(MatmulCore::Tiled, cout).1, 64, "tiled core, cout {cout}");
+    }
 }

@@ -20,6 +20,9 @@ pub const SUBGROUP_TALL_CORE: &str = include_str!("../../shaders/matmul_subgroup
 /// The subgroup core with 64 rows per thread (a 256 x 64 tile): half the B loads of the 128-row tile again,
 /// ~1.1x its speed on lavapipe at 1024³ and 2048³ (README "Measured").
 pub const SUBGROUP_256_CORE: &str = include_str!("../../shaders/matmul_subgroup_256.wgsl");
+/// The subgroup core with a 64 x 32 tile (32 threads): for products whose N would leave half of the last
+/// 64-column tile idle (N = 96, 24, ...).
+pub const SUBGROUP_NARROW_CORE: &str = include_str!("../../shaders/matmul_subgroup_narrow.wgsl");
 pub const TILED_CORE: &str = include_str!("../../shaders/matmul_tiled.wgsl");
 /// The cores' K-step hook for operand parts that run every step.
 pub const K_DENSE: &str = include_str!("../../shaders/matmul_k_dense.wgsl");
@@ -64,12 +67,13 @@ impl MatmulCore {
     }
 }
 
-/// An operand part composed with every core (the subgroup core in three tile heights).
+/// An operand part composed with every core (the subgroup core in three tile heights and a narrow tile).
 #[derive(Clone, Copy, Debug)]
 pub struct MatmulShaders {
     pub subgroup: Shader,
     pub subgroup_tall: Shader,
     pub subgroup_256: Shader,
+    pub subgroup_narrow: Shader,
     pub tiled: Shader,
 }
 
@@ -96,8 +100,17 @@ impl MatmulShaders {
             _ => (self.get(core), 64),
         }
     }
-    pub fn all(&self) -> [Shader; 4] {
-        [self.subgroup, self.subgroup_tall, self.subgroup_256, self.tiled]
+    /// The shader and its tile width for an `n`-column product with 64-row tiles on `core`: the narrow
+    /// subgroup tile (32 columns) where it computes fewer columns than the 64-wide one (n mod 64 in 1..=32),
+    /// else the 64-column tile.
+    pub fn for_cols(&self, core: MatmulCore, n: usize) -> (&Shader, usize) {
+        match core {
+            MatmulCore::Subgroup if n.div_ceil(32) * 32 < n.div_ceil(64) * 64 => (&self.subgroup_narrow, 32),
+            _ => (self.get(core), 64),
+        }
+    }
+    pub fn all(&self) -> [Shader; 5] {
+        [self.subgroup, self.subgroup_tall, self.subgroup_256, self.subgroup_narrow, self.tiled]
     }
 }
 
@@ -117,6 +130,7 @@ macro_rules! matmul_shaders {
             subgroup: $crate::matmul_shaders!(@core $name, "+subgroup", $file, $k_steps, SUBGROUP_CORE),
             subgroup_tall: $crate::matmul_shaders!(@core $name, "+subgroup_tall", $file, $k_steps, SUBGROUP_TALL_CORE),
             subgroup_256: $crate::matmul_shaders!(@core $name, "+subgroup_256", $file, $k_steps, SUBGROUP_256_CORE),
+            subgroup_narrow: $crate::matmul_shaders!(@core $name, "+subgroup_narrow", $file, $k_steps, SUBGROUP_NARROW_CORE),
             tiled: $crate::matmul_shaders!(@core $name, "+tiled", $file, $k_steps, TILED_CORE),
         }
     };

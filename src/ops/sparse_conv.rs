@@ -531,6 +531,7 @@ pub struct SparseConv3d {
     core: MatmulCore,
     skip_taps: bool,
     x_split_rows: Option<usize>,
+    tile_rows: Option<usize>,
 }
 
 impl SparseConv3d {
@@ -592,6 +593,7 @@ impl SparseConv3d {
             core: MatmulCore::for_gpu(gpu),
             skip_taps: true,
             x_split_rows: None,
+            tile_rows: None,
         })
     }
 
@@ -606,6 +608,41 @@ impl SparseConv3d {
     pub fn with_tap_skipping(mut self, skip: bool) -> SparseConv3d {
         self.skip_taps = skip;
         self
+    }
+
+    /// Runs output tiles of `rows` rows (64, 128 or 256 on the subgroup core; its narrow tile and the
+    /// workgroup-memory core have 64 only) instead of [`SparseConv3d::tile`]'s choice: for benches and tests.
+    pub fn with_tile_rows(mut self, rows: Option<usize>) -> SparseConv3d {
+        self.tile_rows = rows;
+        self
+    }
+
+    /// The core's shader, its tile rows and its tile columns for this layer on `map`: the narrow 64 x 32
+    /// subgroup tile where 64-column tiles would leave more columns idle (`MatmulShaders::for_cols`); the
+    /// 256 x 64 tile for submanifold layers of 128 or more output channels on maps of at least 4 such tiles
+    /// (the deep stages, whose sites are dense: on the bench frame's stage 4, 192 -> 192 with 19.7 of 27 taps
+    /// per site, ~1.2x the 64-row tile; on sparse layers, strided ones included, the taller tile's tap unions
+    /// cost as much as it saves, `cargo bench --bench sparse_conv`); else 64 x 64.
+    pub fn tile(&self, map: &NeighbourMap) -> Result<(&'static Shader, usize, usize)> {
+        let (shader, cols) = SHADERS.for_cols(self.core, self.cout);
+        let rows = match self.tile_rows {
+            Some(r) => r,
+            None if self.desc.subm
+                && cols == 64
+                && self.core == MatmulCore::Subgroup
+                && self.cout >= 128
+                && map.cap_out >= 1024 =>
+            {
+                256
+            }
+            None => 64,
+        };
+        match (rows, cols, self.core) {
+            (64, _, _) => Ok((shader, 64, cols)),
+            (128, 64, MatmulCore::Subgroup) => Ok((&SHADERS.subgroup_tall, 128, 64)),
+            (256, 64, MatmulCore::Subgroup) => Ok((&SHADERS.subgroup_256, 256, 64)),
+            _ => shape_err("sparse_conv", format!("no {rows}-row tile for {} channels on {:?}", self.cout, self.core)),
+        }
     }
 
     /// Reads the input's rows from `rows` on through a second binding (default: where one binding
@@ -665,6 +702,7 @@ impl SparseConv3d {
         let (rows_t, perm_off, masks_off) = plan.unwrap_or((map.neighbours(), 0, 0));
         idx(OP, map.cap_in * self.cin + 4)?;
         let label = format!("sparse_conv {:?} {}->{} ({:?})", self.desc.kernel, self.cin, self.cout, self.core);
+        let (shader, tile_rows, tile_cols) = self.tile(map)?;
         let whole = map.chunks() == 1 && fits(out) && epi.residual.as_ref().is_none_or(|(r, _)| fits(r));
         let mut parts = Vec::new();
         for c in 0..map.chunks() {
@@ -708,8 +746,7 @@ impl SparseConv3d {
             .map(|v| idx(OP, v))
             .collect::<Result<Vec<u32>>>()?;
             let rows = CountSource::new(gpu, OP, Count::Device(&count_c), rows_c)?;
-            // 64 x 64 output tiles: ceil(rows / 64) * tiles along the channels.
-            let grid = rows.grid(gpu, 64, self.cout.div_ceil(64), 1)?;
+            let grid = rows.grid(gpu, tile_rows, self.cout.div_ceil(tile_cols), 1)?;
             let label = match map.chunks() {
                 1 => label.clone(),
                 n => format!("{label} rows {c}/{n}"),
@@ -718,7 +755,7 @@ impl SparseConv3d {
                 gpu,
                 OP,
                 label,
-                SHADERS.get(self.core),
+                shader,
                 vec![
                     ("A_VEC4", vec4 as u32 as f64),
                     ("SKIP_TAPS", plan.is_some() as u32 as f64),

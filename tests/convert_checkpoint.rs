@@ -4,9 +4,12 @@
 //! default, `f32/`, `f16/`, `bf16/` for `--dtype`, converted by torch's round-to-nearest-even). Bad inputs must
 //! give a clear error, exit code 2 and leave nothing at the output path. Skips (with a note) without `python3`.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use common::Scratch;
 use safetensors::SafeTensors;
 
 fn repo() -> PathBuf {
@@ -41,36 +44,6 @@ fn convert(cwd: &Path, args: &[&std::ffi::OsStr]) -> Output {
         String::from_utf8_lossy(&out.stderr)
     );
     out
-}
-
-/// A scratch folder per test (tests run in parallel), removed when dropped.
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(test: &str) -> Scratch {
-        let dir = std::env::temp_dir().join(format!("bevdilation-convert-{}-{test}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        Scratch(dir)
-    }
-    fn path(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-    /// Every file name in the folder, sorted.
-    fn files(&self) -> Vec<String> {
-        let mut v: Vec<String> = std::fs::read_dir(&self.0)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 /// `got` must hold exactly the tensors of `expected` under `prefix`, same dtype, shape and bytes.
@@ -112,7 +85,7 @@ fn converts_the_zip_checkpoint_bit_exactly_in_every_dtype() {
     if !have_python() {
         return;
     }
-    let s = Scratch::new("dtypes");
+    let s = Scratch::new("convert-dtypes");
     for (flag, prefix) in [(None, "keep/"), (Some("f32"), "f32/"), (Some("f16"), "f16/"), (Some("bf16"), "bf16/")] {
         let out = s.path(&format!("{prefix}safetensors").replace('/', "."));
         let mut args = vec![data("checkpoint-small.pth").into_os_string(), out.clone().into_os_string()];
@@ -120,7 +93,7 @@ fn converts_the_zip_checkpoint_bit_exactly_in_every_dtype() {
             args.extend(["--dtype".into(), d.into()]);
         }
         let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
-        let o = convert(&s.0, &args);
+        let o = convert(s.dir(), &args);
         assert!(o.status.success(), "conversion failed");
         let text = stdout(&o);
         assert!(
@@ -141,9 +114,10 @@ fn converts_the_legacy_format() {
     if !have_python() {
         return;
     }
-    let s = Scratch::new("legacy");
+    let s = Scratch::new("convert-legacy");
     let out = s.path("out.safetensors");
-    let o = convert(&s.0, &[data("checkpoint-small-legacy.pth").as_os_str(), out.as_os_str(), "--no-check".as_ref()]);
+    let o =
+        convert(s.dir(), &[data("checkpoint-small-legacy.pth").as_os_str(), out.as_os_str(), "--no-check".as_ref()]);
     assert!(o.status.success());
     assert_matches(&out, "keep/");
 }
@@ -155,7 +129,7 @@ fn runs_the_weights_check_and_fails_when_it_fails() {
     }
     // The fixture is a handful of tensors, not a whole model: the engine's check must reject it, and the
     // converter must say so with exit code 1 and keep the file for inspection.
-    let s = Scratch::new("check");
+    let s = Scratch::new("convert-check");
     let out = s.path("out.safetensors");
     let args = [
         data("checkpoint-small.pth").into_os_string(),
@@ -165,7 +139,7 @@ fn runs_the_weights_check_and_fails_when_it_fails() {
         "--bevdilation".into(),
         env!("CARGO_BIN_EXE_bevdilation").into(),
     ];
-    let o = convert(&s.0, &args.iter().map(|a| a.as_os_str()).collect::<Vec<_>>());
+    let o = convert(s.dir(), &args.iter().map(|a| a.as_os_str()).collect::<Vec<_>>());
     assert_eq!(o.status.code(), Some(1), "a failed check exits 1");
     let text = stdout(&o);
     assert!(text.contains("checking:") && text.contains("missing"), "runs the check and shows its report: {text}");
@@ -177,10 +151,10 @@ fn runs_the_weights_check_and_fails_when_it_fails() {
 /// path stays untouched and no temporary file is left; nothing runs (the evil fixture would create
 /// `converter-pwned` in the working directory).
 fn assert_refused(test: &str, input: &Path, what: &str) {
-    let s = Scratch::new(test);
+    let s = Scratch::new(&format!("convert-{test}"));
     let out = s.path("out.safetensors");
     std::fs::write(&out, b"previous contents").unwrap();
-    let o = convert(&s.0, &[input.as_os_str(), out.as_os_str(), "--no-check".as_ref()]);
+    let o = convert(s.dir(), &[input.as_os_str(), out.as_os_str(), "--no-check".as_ref()]);
     assert_eq!(o.status.code(), Some(2), "{test}: exit code");
     let err = stderr(&o);
     assert!(err.starts_with("error: ") && err.contains(what), "{test}: want an error about {what:?}, got {err:?}");
@@ -211,7 +185,7 @@ fn refuses_truncated_and_foreign_files() {
     if !have_python() {
         return;
     }
-    let s = Scratch::new("inputs");
+    let s = Scratch::new("convert-inputs");
     let good = std::fs::read(data("checkpoint-small.pth")).unwrap();
     let legacy = std::fs::read(data("checkpoint-small-legacy.pth")).unwrap();
     let plain_pickle = b"\x80\x02]q\x00(K\x01K\x02e.".to_vec(); // pickle.dumps([1, 2], 2)

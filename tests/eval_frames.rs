@@ -4,6 +4,8 @@
 //! off the code; plus an independent construction of the same evaluation boxes scored with
 //! `Metrics::compute` directly, the filters, and clear errors for mismatched folders.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use bevdilation::detections::{DetectedBox, DetectionsFile};
@@ -12,17 +14,11 @@ use bevdilation::eval::results::default_attribute;
 use bevdilation::eval::{class_index, DetectionConfig, EvalBox, EvalBoxes, Metrics, DETECTION_NAMES};
 use bevdilation::reference::Rng;
 use bevdilation::synth::{GroundTruth, GtBox};
+use common::Scratch;
 
 /// Detections are stored as f32: a centre near 20 m carries ~1e-6 m of rounding, so errors and APs
 /// built from distances agree to 1e-5; everything else in the metric is float64.
 const TOL: f64 = 1e-5;
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("bevdilation-eval-frames-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 fn gt_box(label: &str, center: [f64; 3], size: [f64; 3], yaw: f64, velocity: [f64; 2], pts: usize) -> GtBox {
     GtBox {
@@ -49,17 +45,18 @@ fn detection(g: &GtBox, score: f32, shift: [f64; 2]) -> DetectedBox {
     }
 }
 
-/// Writes `frames/<name>/gt.json` and `detections/<name>.json` per frame; returns (frames, detections).
-fn write_case(name: &str, frames: &[(&str, Vec<GtBox>, Vec<DetectedBox>)]) -> (PathBuf, PathBuf) {
-    let root = scratch(name);
-    let (f, d) = (root.join("frames"), root.join("detections"));
+/// Writes `frames/<name>/gt.json` and `detections/<name>.json` per frame; returns the scratch folder (removed
+/// when dropped), the frames and the detections folders.
+fn write_case(name: &str, frames: &[(&str, Vec<GtBox>, Vec<DetectedBox>)]) -> (Scratch, PathBuf, PathBuf) {
+    let root = Scratch::new(&format!("eval-frames-{name}"));
+    let (f, d) = (root.path("frames"), root.path("detections"));
     std::fs::create_dir_all(&d).unwrap();
     for (frame, gt, det) in frames {
         std::fs::create_dir_all(f.join(frame)).unwrap();
         GroundTruth { boxes: gt.clone() }.write(&f.join(frame).join("gt.json")).unwrap();
         DetectionsFile { boxes: det.clone(), ..Default::default() }.write(&d.join(format!("{frame}.json"))).unwrap();
     }
-    (f, d)
+    (root, f, d)
 }
 
 /// One GT box per class, each in range (x = 10, y from -18 to 18), 50 LiDAR points, moving along x
@@ -83,7 +80,7 @@ fn close(got: f64, want: f64, what: &str) {
 fn perfect_predictions_score_one() {
     let gt = one_per_class();
     let det: Vec<DetectedBox> = gt.iter().map(|g| detection(g, 0.9, [0.0, 0.0])).collect();
-    let (f, d) = write_case("perfect", &[("000000", gt, det)]);
+    let (_dir, f, d) = write_case("perfect", &[("000000", gt, det)]);
     let (m, counts) = evaluate(&f, &d, &DetectionConfig::cvpr_2019()).unwrap();
     assert_eq!((counts.gt_kept, counts.pred_kept), (10, 10));
     close(m.mean_ap(), 1.0, "mAP");
@@ -107,7 +104,7 @@ fn shifted_predictions_give_the_hand_computed_aps_and_mate() {
     let shift = [0.3, 0.8, 1.5, 3.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     let gt = one_per_class();
     let det: Vec<DetectedBox> = gt.iter().zip(shift).map(|(g, s)| detection(g, 0.7, [s, 0.0])).collect();
-    let (f, d) = write_case("shifted", &[("a", gt, det)]);
+    let (_dir, f, d) = write_case("shifted", &[("a", gt, det)]);
     let (m, _) = evaluate(&f, &d, &DetectionConfig::cvpr_2019()).unwrap();
     let want_aps: [[f64; 4]; 5] =
         [[1.0, 1.0, 1.0, 1.0], [0.0, 1.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0], [0.0; 4]];
@@ -137,7 +134,7 @@ fn missing_and_extra_boxes() {
     let cfg = DetectionConfig::cvpr_2019();
     // Two GT cars, one found: precision 1 up to recall 0.5 (recall point 50 included), 0 beyond, so
     // AP = (points 11..=50: 40) * 0.9 / 90 / 0.9 = 4/9 at every threshold.
-    let (f, d) =
+    let (_dir, f, d) =
         write_case("missing", &[("f", vec![car(10.0), car(20.0)], vec![detection(&car(10.0), 0.9, [0.0; 2])])]);
     let (m, _) = evaluate(&f, &d, &cfg).unwrap();
     for t in 0..4 {
@@ -146,13 +143,13 @@ fn missing_and_extra_boxes() {
     // One GT car, found (0.9) and a false positive scored lower (0.5, far away): precision 1 at every
     // recall point but the last (0.5 there): AP = (89 * 0.9 + 0.4) / 81.
     let extra = |score| detection(&car(-25.0), score, [0.0; 2]);
-    let (f, d) =
+    let (_dir, f, d) =
         write_case("extra-low", &[("f", vec![car(10.0)], vec![detection(&car(10.0), 0.9, [0.0; 2]), extra(0.5)])]);
     let (m, _) = evaluate(&f, &d, &cfg).unwrap();
     close(m.label_aps[0][0], (89.0 * 0.9 + 0.4) / 81.0, "car AP, a lower-scored false positive");
     // The false positive scored higher (0.95): the points (recall 0, precision 0), (1, 0.5), linearly
     // interpolated: p(r_i) = 0.005 i, AP = sum over i of max(0.005 i - 0.1, 0) / 81 = 16.2 / 81 = 0.2.
-    let (f, d) =
+    let (_dir, f, d) =
         write_case("extra-high", &[("f", vec![car(10.0)], vec![extra(0.95), detection(&car(10.0), 0.9, [0.0; 2])])]);
     let (m, _) = evaluate(&f, &d, &cfg).unwrap();
     close(m.label_aps[0][0], 0.2, "car AP, a higher-scored false positive");
@@ -170,7 +167,7 @@ fn range_and_empty_gt_filters() {
     let far = gt_box("car", [30.0, 40.0, 0.0], [4.0, 1.8, 1.5], 0.0, [0.0; 2], 5);
     let empty = gt_box("car", [0.0, -10.0, 0.0], [4.0, 1.8, 1.5], 0.0, [0.0; 2], 0);
     let det = vec![detection(&near, 0.9, [0.0; 2]), detection(&far, 0.8, [0.0; 2]), detection(&empty, 0.5, [0.0; 2])];
-    let (f, d) = write_case("filters", &[("f", vec![near, far, empty], det)]);
+    let (_dir, f, d) = write_case("filters", &[("f", vec![near, far, empty], det)]);
     let (m, counts) = evaluate(&f, &d, &cfg).unwrap();
     assert_eq!((counts.gt_loaded, counts.gt_kept, counts.pred_loaded, counts.pred_kept), (3, 1, 3, 2));
     close(m.label_aps[0][0], (89.0 * 0.9 + 0.4) / 81.0, "car AP");
@@ -178,7 +175,7 @@ fn range_and_empty_gt_filters() {
     let cone = gt_box("traffic_cone", [31.0, 0.0, 0.0], [0.4, 0.4, 1.0], 0.0, [0.0; 2], 9);
     let ped = gt_box("pedestrian", [0.0, 39.0, 0.0], [0.7, 0.7, 1.8], 0.0, [0.0; 2], 9);
     let det = vec![detection(&ped, 0.6, [0.0; 2])];
-    let (f, d) = write_case("ranges", &[("f", vec![cone, ped], det)]);
+    let (_dir, f, d) = write_case("ranges", &[("f", vec![cone, ped], det)]);
     let (m, counts) = evaluate(&f, &d, &cfg).unwrap();
     assert_eq!((counts.gt_kept, counts.pred_kept), (1, 1));
     close(m.mean_dist_aps()[5], 1.0, "pedestrian AP");
@@ -245,7 +242,7 @@ fn random_scenes_agree_with_boxes_built_by_hand() {
     }
     let case: Vec<(&str, Vec<GtBox>, Vec<DetectedBox>)> =
         frames.iter().map(|(n, g, d)| (n.as_str(), g.clone(), d.clone())).collect();
-    let (fdir, ddir) = write_case("random", &case);
+    let (_dir, fdir, ddir) = write_case("random", &case);
 
     // The loader builds the same boxes as the hand construction (quaternions to rounding).
     let (gt, pred) = load(&fdir, &ddir, &cfg).unwrap();
@@ -309,7 +306,7 @@ fn err(frames: &Path, det: &Path) -> String {
 fn mismatched_folders_and_bad_boxes_are_clear_errors() {
     let car = gt_box("car", [10.0, 0.0, 0.0], [4.0, 1.8, 1.5], 0.0, [0.0; 2], 5);
     let det = vec![detection(&car, 0.9, [0.0; 2])];
-    let (f, d) = write_case(
+    let (_dir, f, d) = write_case(
         "mismatch",
         &[("000001", vec![car.clone()], det.clone()), ("000002", vec![car.clone()], det.clone())],
     );
@@ -320,7 +317,7 @@ fn mismatched_folders_and_bad_boxes_are_clear_errors() {
     assert!(e.contains("000009.json") && e.contains("no frame directory"), "{e}");
 
     // The run's other outputs in the detections folder are not frames.
-    let (f, d) = write_case("others", &[("x", vec![car.clone()], det.clone())]);
+    let (_dir, f, d) = write_case("others", &[("x", vec![car.clone()], det.clone())]);
     std::fs::write(d.join("results_nusc.json"), "{}").unwrap();
     std::fs::write(d.join("metrics_summary.json"), "{}").unwrap();
     assert!(evaluate(&f, &d, &DetectionConfig::cvpr_2019()).is_ok());
@@ -334,22 +331,22 @@ fn mismatched_folders_and_bad_boxes_are_clear_errors() {
     // Unknown class names, on either side, name the frame and the box.
     let mut bad = det.clone();
     bad[0].label = "unicycle".into();
-    let (f, d) = write_case("unknown-det", &[("f7", vec![car.clone()], bad)]);
+    let (_dir, f, d) = write_case("unknown-det", &[("f7", vec![car.clone()], bad)]);
     let e = err(&f, &d);
     assert!(e.contains("frame f7") && e.contains("detections box 0") && e.contains("unicycle"), "{e}");
     let mut gt = car.clone();
     gt.label = "tram".into();
-    let (f, d) = write_case("unknown-gt", &[("f8", vec![car.clone(), gt], det.clone())]);
+    let (_dir, f, d) = write_case("unknown-gt", &[("f8", vec![car.clone(), gt], det.clone())]);
     let e = err(&f, &d);
     assert!(e.contains("frame f8") && e.contains("gt.json box 1") && e.contains("tram"), "{e}");
 
     // More than 500 detections in a frame: the devkit's limit, naming the frame.
     let many: Vec<DetectedBox> = (0..501).map(|i| detection(&car, 0.5 + i as f32 * 1e-4, [0.0; 2])).collect();
-    let (f, d) = write_case("many", &[("crowded", vec![car.clone()], many)]);
+    let (_dir, f, d) = write_case("many", &[("crowded", vec![car.clone()], many)]);
     let e = err(&f, &d);
     assert!(e.contains("frame crowded") && e.contains("501") && e.contains("500"), "{e}");
     let exactly: Vec<DetectedBox> = (0..500).map(|i| detection(&car, 0.5 + i as f32 * 1e-4, [0.0; 2])).collect();
-    let (f, d) = write_case("500", &[("full", vec![car.clone()], exactly)]);
+    let (_dir, f, d) = write_case("500", &[("full", vec![car.clone()], exactly)]);
     assert!(evaluate(&f, &d, &DetectionConfig::cvpr_2019()).is_ok());
 }
 
@@ -357,7 +354,7 @@ fn mismatched_folders_and_bad_boxes_are_clear_errors() {
 fn cli_eval_frames_prints_the_table_and_writes_the_summary() {
     let gt = one_per_class();
     let det: Vec<DetectedBox> = gt.iter().map(|g| detection(g, 0.9, [0.0, 0.0])).collect();
-    let (f, d) = write_case("cli", &[("000000", gt, det)]);
+    let (_dir, f, d) = write_case("cli", &[("000000", gt, det)]);
     let out = f.parent().unwrap().join("metrics");
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_bevdilation"))
         .args(["eval", "--frames"])

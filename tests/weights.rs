@@ -2,6 +2,8 @@
 //! official state_dict listing (`shared/weights/names-*.txt`), the golden file loads cleanly, and
 //! fabricated bad files give one report naming every problem.
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -9,6 +11,7 @@ use bevdilation::model::weights::{format_names, format_table, table, Layout, Ten
 use bevdilation::model::{Config, Weights, WeightsReport};
 use bevdilation::reference::Rng;
 use bevdilation::Error;
+use common::Scratch;
 use safetensors::{serialize, Dtype, SafeTensors};
 
 fn root() -> &'static Path {
@@ -141,26 +144,6 @@ fn synthetic(cfg: &Config, seed: u64) -> Vec<(String, Vec<usize>, Vec<f32>)> {
         .collect()
 }
 
-/// A scratch folder per test (tests run in parallel), removed when dropped.
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(test: &str) -> Scratch {
-        let dir = std::env::temp_dir().join(format!("bevdilation-weights-{}-{test}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        Scratch(dir)
-    }
-    fn path(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// Writes `entries` with the safetensors crate (an independent writer) to `path`.
 fn write(entries: &[Entry], path: PathBuf) -> PathBuf {
     let views: Vec<(String, safetensors::tensor::TensorView)> = entries
@@ -235,7 +218,7 @@ fn f16_and_bf16_are_converted_on_the_host() {
         let (s, d) = &syn[k];
         clean.push(f32_entry(k, s, d));
     }
-    let dir = Scratch::new("f16");
+    let dir = Scratch::new("weights-f16");
     let path = write(&clean, dir.path("f16-bf16.safetensors"));
     let w = Weights::load(&path, &cfg).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(w.report().ignored, ["auxiliary_heads.0.weight", "pts_middle_encoder.conv_input.1.num_batches_tracked"]);
@@ -257,7 +240,7 @@ fn f16_and_bf16_are_converted_on_the_host() {
 #[test]
 fn every_problem_is_reported_at_once() {
     let cfg = config("tiny");
-    let dir = Scratch::new("every");
+    let dir = Scratch::new("weights-every");
     let path = write(&bad_entries(&cfg), dir.path("bad.safetensors"));
     let r = report_of(&path, &cfg);
     assert_eq!(r.missing, [(MISSING.to_string(), vec![1, 24])]);
@@ -289,7 +272,7 @@ fn every_problem_is_reported_at_once() {
 #[test]
 fn truncated_files_are_reported_with_the_rest() {
     let cfg = config("tiny");
-    let dir = Scratch::new("truncated");
+    let dir = Scratch::new("weights-truncated");
     let path = write(&bad_entries(&cfg), dir.path("bad.safetensors"));
     let bytes = std::fs::read(&path).unwrap();
     let (header_len, meta) = SafeTensors::read_metadata(&bytes).unwrap();
@@ -337,7 +320,7 @@ fn malformed_headers_and_non_finite_values_are_reported() {
             f32_entry(&k, &s, &d)
         })
         .collect();
-    let dir = Scratch::new("malformed");
+    let dir = Scratch::new("weights-malformed");
     let path = write(&good, dir.path("nan.safetensors"));
     let r = report_of(&path, &cfg);
     assert_eq!(r.non_finite, [(CONV_IN.to_string(), 2)]);
@@ -390,7 +373,7 @@ fn cli_prints_and_checks() {
     assert!(text.contains("OK, 724 tensors"), "{text}");
 
     let cfg = config("tiny");
-    let dir = Scratch::new("cli");
+    let dir = Scratch::new("weights-cli");
     let bad = write(&bad_entries(&cfg), dir.path("cli-bad.safetensors"));
     let out = std::process::Command::new(exe)
         .args(["weights", "--config"])
@@ -440,7 +423,7 @@ fn table_follows_the_config() {
 #[test]
 fn built_in_bytes_load_like_the_file() {
     let cfg = config("tiny");
-    let dir = Scratch::new("static");
+    let dir = Scratch::new("weights-static");
     let entries: Vec<Entry> = synthetic(&cfg, 11).iter().map(|(k, s, d)| f32_entry(k, s, d)).collect();
     let path = write(&entries, dir.path("static.safetensors"));
     let from_file = Weights::load(&path, &cfg).unwrap();

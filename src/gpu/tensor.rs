@@ -259,13 +259,18 @@ impl Gpu {
         self.zeros_in(shape, dtype, USAGE, true)
     }
 
+    /// What a binding window's start is rounded down to: `min_storage_buffer_offset_alignment`, at least 16 bytes.
+    pub(crate) fn binding_alignment(&self) -> u64 {
+        (self.limits().min_storage_buffer_offset_alignment as u64).max(16)
+    }
+
     /// A window of `t` that a kernel may bind although `t`'s buffer exceeds one binding: the bytes
     /// from `t`'s start rounded down to `min_storage_buffer_offset_alignment` up to its end (rounded
     /// up to 16 bytes, within the buffer), its offset then counted from the window's start. An error
     /// when that exceeds `max_storage_buffer_binding_size`.
     pub fn binding_window(&self, t: &Tensor) -> Result<Tensor> {
         let size = t.dtype.size() as u64;
-        let align = (self.limits().min_storage_buffer_offset_alignment as u64).max(16);
+        let align = self.binding_alignment();
         let begin = t.buffer_offset() as u64 * size;
         let start = begin / align * align;
         let end = ((begin + t.byte_len()).max(start + 16).div_ceil(16) * 16).min(t.storage.bytes);

@@ -116,12 +116,12 @@ impl SparseConvDesc {
     }
 }
 
-/// The largest storage binding and the alignment a window's start is rounded down to: a window of
-/// `n` bytes binds at most `n + align + 8` (its start rounded down, its end up to 16 bytes), so rows
-/// of at most `max - 2 * align` bytes always fit.
-fn binding_room(gpu: &Gpu) -> (u64, u64) {
-    let l = gpu.limits();
-    (l.max_storage_buffer_binding_size, (l.min_storage_buffer_offset_alignment as u64).max(16))
+/// The most rows of `channels` f32 that one binding window holds at any offset: a window of `n` bytes
+/// binds at most `n + align + 8` (its start rounded down to [`Gpu::binding_window`]'s alignment, its end
+/// up to 16 bytes), so `max - 2 * align` bytes always fit.
+fn rows_per_binding(gpu: &Gpu, channels: usize) -> usize {
+    let room = gpu.limits().max_storage_buffer_binding_size - 2 * gpu.binding_alignment();
+    (room / (4 * channels.max(1)) as u64) as usize
 }
 
 /// Keys must fit u32 below [`EMPTY`] (and the radix sort's key width).
@@ -477,8 +477,7 @@ impl NeighbourMap {
     /// The largest chunk rows (a multiple of [`PLAN_TILE_ROWS`]) whose rows of `channels` f32 fit one
     /// storage binding at any offset: the chunk size for maps whose layers write `channels` outputs.
     pub fn chunk_rows_for(gpu: &Gpu, channels: usize) -> usize {
-        let (max, align) = binding_room(gpu);
-        ((max - 2 * align) / (4 * channels.max(1)) as u64) as usize / PLAN_TILE_ROWS * PLAN_TILE_ROWS
+        rows_per_binding(gpu, channels) / PLAN_TILE_ROWS * PLAN_TILE_ROWS
     }
     /// The output sites `[cap_out, 4]` i32 `(0, z, y, x)`: the input coords themselves for a
     /// submanifold map, else ascending by key.
@@ -675,14 +674,14 @@ impl SparseConv3d {
         }
         let mut epi = epi.clone();
         epi.bias = self.bias.clone();
-        let (max_binding, align) = binding_room(gpu);
+        let max_binding = gpu.limits().max_storage_buffer_binding_size;
         // Whether a tensor's buffer (a pooled one's future buffer: its storage) binds whole.
         let fits = |t: &Tensor| (t.capacity() * t.dtype().size()) as u64 <= max_binding;
         // The input's rows in at most two bindings: rows below x_split in the first.
         let x_split = match self.x_split_rows {
             Some(r) => r.min(map.cap_in),
             None if fits(x) => map.cap_in,
-            None => (((max_binding - 2 * align) / (4 * self.cin) as u64) as usize).min(map.cap_in),
+            None => rows_per_binding(gpu, self.cin).min(map.cap_in),
         };
         if map.cap_in - x_split > x_split.max(1) {
             return shape_err(OP, format!("input of {} rows needs more than two bindings of {x_split}", map.cap_in));

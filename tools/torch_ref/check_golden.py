@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from .camera import sensor2keyego
 from .head import bilinear_sample, top_k_desc
 from .model import BEVDilation
-from .paths import SHARED
+from .paths import CONFIGS, DATA
 from .sbdb import dcnv3_sample, dcnv3_sample_loop
 
 REQUIRED = ["img.depth_prob", "img.context", "img.bev", "lidar.voxel_coords", "lidar.voxel_features",
@@ -238,8 +238,8 @@ def timing(model, inputs, reps=3, label="full model"):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--golden", default=f"{SHARED}/golden/tiny-seed100.safetensors")
-    ap.add_argument("--config", default=f"{SHARED}/configs/bevdilation-tiny.json")
+    ap.add_argument("--golden", default=f"{DATA}/golden/tiny-seed100.safetensors")
+    ap.add_argument("--config", default=f"{CONFIGS}/bevdilation-tiny.json")
     ap.add_argument("--tol", type=float, default=1e-4)
     ap.add_argument("--threads", type=int, default=1)  # 1: on the shared 2-core machine 2 threads ran ~10x slower
     ap.add_argument("--stages", action="store_true")
@@ -253,7 +253,7 @@ def main():
     failures = 0
 
     for name in ("tiny", "nuscenes"):
-        errs = check_names(f"{SHARED}/configs/bevdilation-{name}.json", f"{SHARED}/weights/names-{name}.txt")
+        errs = check_names(f"{CONFIGS}/bevdilation-{name}.json", f"{DATA}/weights/names-{name}.txt")
         print(f"state_dict vs names-{name}.txt: {'ok' if not errs else f'{len(errs)} problems'}")
         for e in errs[:20]:
             print("  ", e)

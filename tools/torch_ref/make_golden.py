@@ -31,10 +31,10 @@ from .camera import camera_sizes, sensor2keyego
 from .check_golden import reading_differences
 from .data import load_config, test_time_aug, warp_image
 from .model import BEVDilation
-from .paths import REPO, SHARED
+from .paths import DATA, REPO
 
-NAMES = {"bevdilation-tiny": str(SHARED / "weights" / "names-tiny.txt"),
-         "bevdilation-nuscenes": str(SHARED / "weights" / "names-nuscenes.txt")}
+NAMES = {"bevdilation-tiny": str(DATA / "weights" / "names-tiny.txt"),
+         "bevdilation-nuscenes": str(DATA / "weights" / "names-nuscenes.txt")}
 CLASS_SIZES = {  # (l, w, h) means of a few nuScenes classes
     "car": (4.6, 1.9, 1.7),
     "pedestrian": (0.7, 0.7, 1.75),

@@ -28,13 +28,13 @@ from .hilbert import hilbert_index
 from .lidar import voxelize
 from .mamba import Mamba, selective_scan, selective_scan_loop
 from .middle_encoder import SparseMiddleEncoder
-from .paths import SHARED
+from .paths import CONFIGS, DATA
 from .sparse import SparseConv3d, SparseTensor, SubMConv3d, linear_keys
 from .svdb import logit_bound
 
-GOLDEN = os.path.join(SHARED, "golden/tiny-seed100.safetensors")
-CONFIG = os.path.join(SHARED, "configs/bevdilation-tiny.json")
-HILBERT = os.path.join(SHARED, "hilbert-reference.json")
+GOLDEN = os.path.join(DATA, "golden/tiny-seed100.safetensors")
+CONFIG = os.path.join(CONFIGS, "bevdilation-tiny.json")
+HILBERT = os.path.join(DATA, "hilbert-reference.json")
 PREFIX = "pts_middle_encoder."
 
 FAILURES = []
@@ -72,11 +72,11 @@ def test_state_dict_names():
     print("state_dict keys and shapes vs names-*.txt (pts_middle_encoder.*)")
     for name in ["tiny", "nuscenes"]:
         want = {}
-        for line in open(os.path.join(SHARED, f"weights/names-{name}.txt")):
+        for line in open(os.path.join(DATA, f"weights/names-{name}.txt")):
             key, shape = line.split("\t")[:2]
             if key.startswith(PREFIX):
                 want[key[len(PREFIX):]] = json.loads(shape)
-        cfg = json.load(open(os.path.join(SHARED, f"configs/bevdilation-{name}.json")))
+        cfg = json.load(open(os.path.join(CONFIGS, f"bevdilation-{name}.json")))
         got = {k: list(v.shape) for k, v in SparseMiddleEncoder(cfg).state_dict().items()}
         diff = [k for k in set(got) | set(want) if got.get(k) != want.get(k)]
         check(f"{name}: {len(want)} keys", not diff, f"differ: {sorted(diff)[:8]}")

@@ -16,10 +16,10 @@ import torch
 from safetensors.torch import load_file
 
 from . import data, losses
-from .paths import REPO, SHARED
+from .paths import DATA, REPO
 from .predict import detections_json
 
-GOLDEN = str(SHARED / "golden" / "tiny-seed100.safetensors")
+GOLDEN = str(DATA / "golden" / "tiny-seed100.safetensors")
 CONFIG = str(REPO / "configs" / "bevdilation-tiny.json")
 FAILURES = []
 

@@ -1,5 +1,5 @@
 //! Scratch probe (not a test): the convolutions whose operand loads and stores were made branch-free and
-//! division-free (README "Measured"), at nuScenes-frame shapes: the generic conv2d path (strided), the
+//! division-free (CHANGELOG.md, "Dense kernels"), at nuScenes-frame shapes: the generic conv2d path (strided), the
 //! deconvolutions (and a small one, where the branches cost most), and the few-output-channel convs that left
 //! the direct kernel. Process CPU seconds per op (lavapipe's threads included, so other load matters less),
 //! best of 5. Build it before and after a shader change and run the two alternately.

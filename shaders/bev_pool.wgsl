@@ -1,4 +1,4 @@
-// BEV pool v2 (lift-splat, ARCHITECTURE.md §2.5): out[c, cell] = sum over the frustum points of the cell
+// BEV pool v2 (lift-splat, docs/model.md §2.5): out[c, cell] = sum over the frustum points of the cell
 // of depth[rank_depth] * context[c] of the point's pixel; cells without points get 0 (every cell is
 // written, so the output needs no clearing).
 // The host sorts the frustum points by cell once per calibration: ranges [cells] vec2<u32> holds each

@@ -1,4 +1,4 @@
-// Sparse -> dense BEV scatter (ARCHITECTURE.md §4.1, §4.6): rows [cap, C] f32 at coords [cap, 4] i32
+// Sparse -> dense BEV scatter (docs/model.md §4.1, §4.6): rows [cap, C] f32 at coords [cap, 4] i32
 // (b, z, y, x) -> dense [C, Y, X] f32, zero where no row lands. n = min(count[count_off], cap) rows.
 //   clear:   dense[dense_off + i] = 0 for i < C*Y*X; occ[y*X + x] = 0xFFFFFFFF; stats = 0 (thread 0).
 //   occupy:  row r < n at a valid coord (b = 0, z = 0, 0 <= y < Y, 0 <= x < X): occ[cell] = atomicMin(r),

@@ -1,4 +1,4 @@
-// The DAL head's per-proposal steps around its Conv1d layers (ARCHITECTURE.md §6.2-6.6), P proposals:
+// The DAL head's per-proposal steps around its Conv1d layers (docs/model.md §6.2-6.6), P proposals:
 // - split:   top-k flat index i (class * YX + cell) -> prop [2, P] u32 (row 0 class, row 1 cell) and the
 //            one-hot class onehot [P, ncls] f32 (the class encoding's Conv1d input);
 // - gather:  out [P, C] f32 = map [C, YX] f32 at each proposal's cell (C in the params' `channels`);

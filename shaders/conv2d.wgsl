@@ -62,7 +62,7 @@ fn load_a4(g: u32, m: u32, k: u32) -> vec4<f32> {
 
 // Input value for output pixel n at tap (ky, kx) of input plane `plane`; 0 in the padding or past the end.
 // Branch-free (the index is clamped and the value selected): a data-dependent return in the operand loads
-// costs llvmpipe's subgroup core orders of magnitude (README "Measured", conv_transpose2d).
+// costs llvmpipe's subgroup core orders of magnitude (CHANGELOG.md, "Dense kernels").
 fn tap(plane: u32, n: u32, iy0: i32, ix0: i32) -> f32 {
     let oy = div_small(n, p.wo);
     let ox = n - oy * p.wo;

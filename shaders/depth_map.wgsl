@@ -1,4 +1,4 @@
-// LiDAR depth maps (ARCHITECTURE.md §1): every point p = points[i, 0..3] (ego frame) is projected into
+// LiDAR depth maps (docs/model.md §1): every point p = points[i, 0..3] (ego frame) is projected into
 // every camera, u = P_cam * (p, 1) with P_cam = K * inverse(sensor2ego) (3x4, computed on the host);
 // a = (u.x / u.z, u.y / u.z, u.z); image point = post_rot * a + post_tran; pixel = round (half to even);
 // kept when d0 <= depth < d1 (depth = the image point's z) and the pixel lies in the image; each pixel

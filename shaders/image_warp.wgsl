@@ -1,4 +1,4 @@
-// Test-time image preparation (ARCHITECTURE.md §1): the 8-bit RGB source images of every camera warped
+// Test-time image preparation (docs/model.md §1): the 8-bit RGB source images of every camera warped
 // by one affine map into the network input, OpenCV 4.x `warpAffine` INTER_LINEAR with a constant-0
 // border, bit for bit. The source position of output pixel (x, y) is quantised to 1/32 px:
 //   X = (row_x[y] + col_x[x]) >> 5,  Y = (row_y[y] + col_y[x]) >> 5   (arithmetic shifts)

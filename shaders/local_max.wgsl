@@ -1,4 +1,4 @@
-// Heatmap local-maximum suppression (ARCHITECTURE.md §6.2): out = h * (h == max3x3(h)) where the 3x3 max
+// Heatmap local-maximum suppression (docs/model.md §6.2): out = h * (h == max3x3(h)) where the 3x3 max
 // (stride 1, no padding) exists only for interior cells, so cells on the outer border become 0; classes
 // whose bit is set in `skip` keep h unchanged everywhere. Equal neighbours (plateaus) all survive.
 // Layout: heat and out [classes, Y, X] f32 from element offsets; skip is a bit mask over classes

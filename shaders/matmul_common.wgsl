@@ -13,7 +13,7 @@
 
 // floor(n / d) for d > 0, by a float division and a correction each way: llvmpipe has no vector integer
 // division and runs u32 `/` as 8 scalar divisions per subgroup, in every conv and deconv load and store (its
-// gain was measured only together with the branch-free loads, README "Measured"). Exact while n < 2^22: f32(n), f32(d) are exact and WGSL's 2.5-ulp
+// gain was measured only together with the branch-free loads, CHANGELOG.md, "Dense kernels"). Exact while n < 2^22: f32(n), f32(d) are exact and WGSL's 2.5-ulp
 // division is then within 1 of n / d. The host sets EXACT_DIV (plain `/`) when an operand's indices reach
 // 2^22 (`matmul::exact_div`).
 override EXACT_DIV: bool = false;

@@ -1,4 +1,4 @@
-// Image feature per 3-D point (the head's proposals, ARCHITECTURE.md §6.4). For point p (ego frame):
+// Image feature per 3-D point (the head's proposals, docs/model.md §6.4). For point p (ego frame):
 // per camera q = A_cam * (p, 1) (A = inverse(sensor2keyego), 3x4 from the host), valid if q.z > 0.5,
 // u = K * (q.x / q.z, q.y / q.z, 1); the camera minimising |u.x * valid - K[0][2]| is chosen (the first
 // on ties; an invalid camera scores |K[0][2]|). Its image point post_rot[0..2] * u + post_tran[0..2],

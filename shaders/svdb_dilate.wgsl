@@ -1,4 +1,4 @@
-// SVDB dilation (ARCHITECTURE.md §4.4): every BEV cell whose foreground probability passes the threshold
+// SVDB dilation (docs/model.md §4.4): every BEV cell whose foreground probability passes the threshold
 // and holds no voxel yet becomes a new voxel (0, 0, y, x) with the learned feature add[C], appended after
 // the n0 = min(count[count_off], cap) existing voxels in raster order (y * X + x, as the original's
 // torch.nonzero). Kernels, in order (src/ops/svdb_dilate.rs):

@@ -1,4 +1,4 @@
-// SVDB position-embedding input (ARCHITECTURE.md §4.5): for voxel i < n with coordinates (b, z, y, x),
+// SVDB position-embedding input (docs/model.md §4.5): for voxel i < n with coordinates (b, z, y, x),
 // pos[i, :] = (y / P, x / P, y % P, x % P, (y + P/2) / P, (x + P/2) / P, (y + P/2) % P, (x + P/2) % P)
 // as f32, with P = pos_embed_period, integer floor division (coordinates are non-negative on the grid).
 // Layout: coords is [capacity, 4] int32 rows from element coords_off; pos is [capacity, 8] f32 from

@@ -1,4 +1,4 @@
-// Top-k of f32 scores (ARCHITECTURE.md §6.2) by select-then-sort around a compaction and a stable radix
+// Top-k of f32 scores (docs/model.md §6.2) by select-then-sort around a compaction and a stable radix
 // sort (src/ops/top_k.rs runs them in this order). Every score has a descending order-preserving key:
 // NaN first (as torch.topk ranks NaN above every number), then +inf .. -inf; -0.0 and +0.0 share one
 // key, as do all NaNs, so they tie (ties go by index). The bin of a key is its top 12 bits.

@@ -1,4 +1,4 @@
-// Hard voxelization with the mean VFE (ARCHITECTURE.md §3.1-3.2), the kernels around two radix sorts
+// Hard voxelization with the mean VFE (docs/model.md §3.1-3.2), the kernels around two radix sorts
 // and a compaction (src/ops/voxelize.rs runs them in this order):
 //   clear:   stats[0..STATS] = 0.
 //   keys:    point i < n (points [cap, F] f32 from pts_off, x y z first): key[i] = linear voxel key

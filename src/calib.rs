@@ -1,5 +1,5 @@
 //! Camera calibration shared by the camera-side operators (depth maps, lift-splat, image sampling):
-//! the per-camera matrices of ARCHITECTURE.md §1 in float64, and the small host-side linear algebra
+//! the per-camera matrices of docs/model.md §1 in float64, and the small host-side linear algebra
 //! that turns them into the float32 matrices the shaders read.
 //!
 //! Which `sensor2ego` a [`CameraCalib`] carries is the caller's choice: the LiDAR depth maps use each
@@ -69,7 +69,7 @@ pub fn named(e: Error, what: &str) -> Error {
     }
 }
 
-/// The test-time image preparation of ARCHITECTURE.md §1 for a `src_hw` image and an `input_hw`
+/// The test-time image preparation of docs/model.md §1 for a `src_hw` image and an `input_hw`
 /// network input: `s = W_in/W_src + resize_test`, crop `x0 = int((int(W_src*s) - W_in)/2)`,
 /// `y0 = int(H_src*s) - H_in`; returns `(post_rot, post_tran) = (diag(s, s, 1), (-x0, -y0, 0))`
 /// with `s` rounded to float32 as the original stores it.

@@ -1,4 +1,4 @@
-//! The detections file `bevdilation detect` writes (README.md, "The detect command"), as serde types
+//! The detections file `bevdilation detect` writes (docs/frame-format.md, "Detections file"), as serde types
 //! other tools reuse, with its writer and reader:
 //!
 //! `{"boxes": [{"label": "car", "label_id": 0, "score": s, "center": [x, y, z_bottom],

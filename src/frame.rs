@@ -1,4 +1,4 @@
-//! The on-disk frame format (README.md, "Frame format"): a directory holding `frame.json`, the
+//! The on-disk frame format (docs/frame-format.md): a directory holding `frame.json`, the
 //! LiDAR points and one image per camera.
 //!
 //! - `points.bin`: float32 little-endian rows of `lidar.point_features` values (the nuScenes
@@ -6,7 +6,7 @@
 //! - `frame.json`: `{"points": "points.bin", "cameras": [{"name", "image", "intrinsics" [3x3],
 //!   "sensor2ego"}, ...]}`; `sensor2ego` is a row-major 4x4 matrix or `{"translation": [x,y,z],
 //!   "rotation": [w,x,y,z]}` (nuScenes convention). Optional: a per-camera `ego2global` (the ego pose
-//!   at that camera's timestamp; camera 0's is the key pose the lift-splat works in, ARCHITECTURE.md
+//!   at that camera's timestamp; camera 0's is the key pose the lift-splat works in, docs/model.md
 //!   §1), a frame-level `ego2global` (the ego pose the points are expressed in — for nuScenes frames
 //!   CAM_FRONT's, as the original's `ToEgo` — for exporting boxes to the global frame) and
 //!   `sample_token` (nuScenes).

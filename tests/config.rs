@@ -1,4 +1,4 @@
-//! The model configuration: both shipped configs load with the sizes of ARCHITECTURE.md §0, and
+//! The model configuration: both shipped configs load with the sizes of docs/model.md §0, and
 //! inconsistent configs fail with one error naming every offending field.
 
 use bevdilation::model::Config;

@@ -9,7 +9,7 @@
 # if missing), SEED (--corruption-seed, default 0), and extra detect options for every run in DETECT_ARGS
 # (e.g. "--prefix weights/"). Each run's detections and metrics_summary.json stay in OUT_DIR/<run>/
 # (default: a temporary folder, printed). The corruptions are those of src/model/corruption.rs at the
-# protocol's defaults (README.md, "Robustness protocol"); change them in RUNS below.
+# protocol's defaults (docs/robustness.md); change them in RUNS below.
 set -euo pipefail
 
 if [ $# -lt 2 ] || [ $# -gt 3 ]; then

@@ -72,8 +72,8 @@ enum Command {
     /// Run the detector on one frame directory (--frame), on every frame directory under a folder
     /// (--frames) or on every sample of a nuScenes split (--nuscenes) and write the detections as JSON: `{"boxes": [{"label", "label_id", "score",
     /// "center": [x, y, z_bottom], "size": [dx, dy, dz], "yaw", "velocity": [vx, vy]}, ...],
-    /// "timing_ms": {...}}`, ego frame, scores descending (README.md, "The detect command"; the frame
-    /// format is README.md's "Frame format").
+    /// "timing_ms": {...}}`, ego frame, scores descending (docs/frame-format.md holds both the frame and
+    /// the detections format; docs/cli.md every flag).
     Detect {
         /// The model configuration (configs/*.json); the frames' cameras must be its `camera.names`.
         #[arg(long)]
@@ -125,7 +125,7 @@ enum Command {
         /// Room for this many points per frame (default: the largest frame's point count).
         #[arg(long)]
         max_points: Option<usize>,
-        /// With --frame: also write every named intermediate (ARCHITECTURE.md §7) to this safetensors
+        /// With --frame: also write every named intermediate (docs/model.md §7) to this safetensors
         /// file (sparse tensors with their valid rows, sorted by coordinates).
         #[arg(long, value_name = "FILE", conflicts_with = "frames")]
         dump: Option<PathBuf>,
@@ -263,7 +263,7 @@ impl DepthNoiseArg {
     }
 }
 
-/// The robustness protocol of the paper's Table 4 (`model::corruption`; README.md, "Robustness protocol").
+/// The robustness protocol of the paper's Table 4 (`model::corruption`; docs/robustness.md).
 #[derive(clap::Args, Clone, Debug)]
 struct CorruptionArgs {
     /// Corrupt the depth distribution `img.depth_prob` (after the softmax, before the lift-splat): a

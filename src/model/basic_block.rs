@@ -1,4 +1,4 @@
-//! The dense BEV BasicBlock (ARCHITECTURE.md §4.2; mmdet3d `base_bev_backbone.BasicBlock`, used by
+//! The dense BEV BasicBlock (docs/model.md §4.2; mmdet3d `base_bev_backbone.BasicBlock`, used by
 //! DEDBackbone, Lighting_ConvNet and the SBDB), NCHW:
 //! `relu(bn2(conv2(relu(bn1(conv1(x))))) + identity)` with `identity = x`, or with a
 //! `downsample_layer` `bn(conv1x1 stride s (x))`. conv1 is 3x3 with stride s, conv2 3x3 stride 1,

@@ -1,4 +1,4 @@
-//! The camera branch (ARCHITECTURE.md §1 normalisation and depth maps, §2): images and LiDAR points to
+//! The camera branch (docs/model.md §1 normalisation and depth maps, §2): images and LiDAR points to
 //! the image BEV `img.bev [bev_channels, Y, X]`, composed from the ops layer.
 //!
 //! Built once per model and calibration ([`CameraBranch::new`]: BNs folded, weights uploaded, every
@@ -27,7 +27,7 @@ const OP: &str = "camera branch";
 /// eps of every BN of the camera branch (ResNet, depth net, lidar_input_net).
 const BN_EPS: f32 = 1e-5;
 
-/// The two calibrations of a rig (ARCHITECTURE.md §1): each camera with its own `sensor2ego` (the
+/// The two calibrations of a rig (docs/model.md §1): each camera with its own `sensor2ego` (the
 /// depth maps) and with `sensor2keyego` (the lift-splat).
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraRig {

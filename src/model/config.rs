@@ -1,5 +1,5 @@
 //! The model configuration (`configs/*.json`): a serde model of the schema, validated, with every
-//! size the engine needs derived from it (ARCHITECTURE.md §0 and the module tree of each block).
+//! size the engine needs derived from it (docs/model.md §0 and the module tree of each block).
 //!
 //! `Config::load(path)` / `Config::from_json(text)` parse, validate and derive. Every inconsistency
 //! found is reported at once in one [`Error::Config`], each line naming the fields involved.

@@ -13,7 +13,7 @@
 //!
 //! Neither the BEVDilation paper nor its code (gwenzhang/BEVDilation has no corruption code) states
 //! the parameters; BEVDepth's analysis replaces the predicted depth with a random tensor and encodes
-//! depth as one-hot bins. Our choice, documented here and in README: replacement (not added noise) of
+//! depth as one-hot bins. Our choice, documented here and in docs/robustness.md: replacement (not added noise) of
 //! the whole distribution, default share 1.0 (every pixel, as BEVDepth's random-depth experiment), a
 //! fresh draw per frame.
 //!

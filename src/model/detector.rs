@@ -1,4 +1,4 @@
-//! The whole BEVDilation graph (ARCHITECTURE.md §1-§6) wired from the model blocks: camera branch
+//! The whole BEVDilation graph (docs/model.md §1-§6) wired from the model blocks: camera branch
 //! (`img.*`), voxelization and the sparse encoder (`lidar.*`), SVDB (`svdb.*`), SBDB (`sbdb.*`) and
 //! the DAL head (`head.*`, `final.*`).
 //!
@@ -377,7 +377,7 @@ impl Detector {
         self.corruption.and_then(|c| c.depth_noise).map(|d| (d.mode, d.fraction))
     }
 
-    /// The named intermediates (ARCHITECTURE.md §7) of the current kernels.
+    /// The named intermediates (docs/model.md §7) of the current kernels.
     fn named(&self) -> Vec<Named> {
         let (camera, svdb_run, sbdb_run, head_run) = (&self.camera, &self.svdb_run, &self.sbdb_run, &self.head_run);
         let (voxelize, encoder, sbdb_out) = (&self.voxelize, &self.encoder, &self.sbdb_out);
@@ -686,7 +686,7 @@ impl Detector {
         Ok((all, keep))
     }
 
-    /// The names [`Detector::intermediate`] reads (ARCHITECTURE.md §7).
+    /// The names [`Detector::intermediate`] reads (docs/model.md §7).
     pub fn intermediate_names(&self) -> Vec<String> {
         self.named().into_iter().map(|n| n.name).collect()
     }
@@ -725,7 +725,7 @@ impl Detector {
         })
     }
 
-    /// Every named intermediate of the last [`Detector::detect`] (ARCHITECTURE.md §7) as host tensors,
+    /// Every named intermediate of the last [`Detector::detect`] (docs/model.md §7) as host tensors,
     /// as `--dump` writes them: sparse tensors with their valid rows only, sorted by their `(b, z, y, x)`
     /// coordinates; `svdb.coords` (= `svdb.input_coords`: the refinement keeps the voxels); every
     /// proposal before the range filter (`head.boxes [P, 9]`, `head.scores`, `head.labels`,

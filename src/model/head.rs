@@ -1,4 +1,4 @@
-//! The DAL head (`pts_bbox_head`, ARCHITECTURE.md §6) on the GPU, composed of ops: `shared_conv`, the
+//! The DAL head (`pts_bbox_head`, docs/model.md §6) on the GPU, composed of ops: `shared_conv`, the
 //! dense fuse CustomResNet and `heatmap_head` (conv2d with folded BN), sigmoid, the 3x3 local-max
 //! suppression, top-k proposals, the query features (gathers of the channels-last BEV maps, the class
 //! encoding as a Conv1d of the one-hot class with the LiDAR query as residual), the regression branches
@@ -263,7 +263,7 @@ impl Head {
 
     /// The head on `sbdb_out [C_in, Y, X]`, `img_bev [C_img, Y, X]` and `img_fpn [ncam, C_fpn, h, w]`;
     /// `cams` carry `sensor2keyego` (see [`crate::calib::sensor2keyego`]), as the original code does
-    /// (ARCHITECTURE.md §6.4's text says `sensor2ego`; the two agree at identity ego poses only).
+    /// (not `sensor2ego`: the two agree at identity ego poses only, docs/model.md §6).
     pub fn kernels(
         &self,
         gpu: &Gpu,

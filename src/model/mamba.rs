@@ -1,4 +1,4 @@
-//! The SVDB's bidirectional Mamba (ARCHITECTURE.md §4.5, the original's `Mamba_Auto_Regression`) on
+//! The SVDB's bidirectional Mamba (docs/model.md §4.5, the original's `Mamba_Auto_Regression`) on
 //! the GPU, composed of operators.
 //!
 //! [`MambaBlock`] is one `mamba_encoder_list.i`: mamba-ssm 1.1.2's `Block` with an RMSNorm and the

@@ -1,5 +1,5 @@
 //! The image-guided MM-DCN module (InternImage `DCNv3` with `use_img`) and the post-norm,
-//! layer-scaled `BasicBlockDCN` around it (ARCHITECTURE.md §5.3-5.4; official
+//! layer-scaled `BasicBlockDCN` around it (docs/model.md §5.3-5.4; official
 //! `ops_dcnv3/modules/dcnv3.py` and `mmdet3d/models/backbones/intern_image.py`).
 //!
 //! Layouts: the dense convolutions run NCHW, everything after the depthwise conv channels-last

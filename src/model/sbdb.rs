@@ -1,4 +1,4 @@
-//! One SBDB layer of the Cascade_SBDB (ARCHITECTURE.md §5.2; official
+//! One SBDB layer of the Cascade_SBDB (docs/model.md §5.2; official
 //! `mmdet3d/models/backbones/bev_backbone_ded.py`), NCHW, and the cascade's image encoder
 //! (`img_layers.0`, a Lighting_ConvNet: encoder levels of BasicBlocks, every level output returned).
 //!

@@ -1,4 +1,4 @@
-//! The LiDAR sparse encoder (`pts_middle_encoder`, ARCHITECTURE.md §3.3) on the GPU: `conv_input`
+//! The LiDAR sparse encoder (`pts_middle_encoder`, docs/model.md §3.3) on the GPU: `conv_input`
 //! (SubM 3x3x3 + BN + ReLU), per stage `basic_blocks` SparseBasicBlocks and (stages 1..n-1) a stride-2
 //! SparseConv3d + BN + ReLU, then `conv_out` (kernel (3,1,1), stride (2,1,1)) and `conv_out_to_bev`
 //! (kernel (2,1,1)), each + BN + ReLU. Every BN has eps 1e-3 and is folded into its convolution.

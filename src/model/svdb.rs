@@ -1,4 +1,4 @@
-//! The Sparse Voxel Dilation Block (`pts_middle_encoder.SVDB`, ARCHITECTURE.md §4) on the GPU:
+//! The Sparse Voxel Dilation Block (`pts_middle_encoder.SVDB`, docs/model.md §4) on the GPU:
 //!
 //! 1. `lidar_bev = dense(encoder_bev)` ([`BevScatter`]);
 //! 2. `img_layer` (a DEDBackbone: the [`ImgEncoder`] levels and the SBDB decoder code) over `img.bev`;

@@ -1,7 +1,7 @@
 //! The weights: the table of every tensor the engine reads (derived from a [`Config`], following
 //! the original's module tree), and the safetensors loader that checks a file against it.
 //!
-//! Keys and shapes are the official PyTorch `state_dict` ones (`weights-format/README.md`). The
+//! Keys and shapes are the official PyTorch `state_dict` ones (`docs/weights-format.md`). The
 //! loader memory-maps the file, accepts f32, f16 and bf16 (converted to f32 on the host) and reports
 //! every problem at once: missing, unexpected, misshaped, unsupported dtype, truncated, malformed,
 //! non-finite. Training-only entries (`*.num_batches_tracked`, `auxiliary_heads.*`) are ignored
@@ -268,7 +268,7 @@ impl Table {
 }
 
 /// Every tensor of the model for `cfg`, in `state_dict` order: the official keys with the shapes
-/// computed from the config (`weights-format/README.md` explains each block).
+/// computed from the config (`docs/weights-format.md` explains each block).
 pub fn table(cfg: &Config) -> Vec<TensorSpec> {
     let d = &cfg.derived;
     let mut t = Table::default();

@@ -1,4 +1,4 @@
-//! Lift-splat with BEV pool v2 (ARCHITECTURE.md §2.5, `shaders/bev_pool.wgsl`). The frustum-point →
+//! Lift-splat with BEV pool v2 (docs/model.md §2.5, `shaders/bev_pool.wgsl`). The frustum-point →
 //! BEV-cell map depends only on the calibration: [`BevPool::new`] computes it on the host (float64, from
 //! the float32 frustum of the original) and sorts the kept points by cell into per-cell intervals; per
 //! frame one dispatch turns the context channels-last (`shaders/bev_pool_context.wgsl`, so a point's
@@ -116,7 +116,7 @@ impl BevPoolKernels {
 }
 
 impl BevPool {
-    /// `cams` carry `sensor2keyego` (ARCHITECTURE.md §1). Computes every frustum point's cell: frustum
+    /// `cams` carry `sensor2keyego` (docs/model.md §1). Computes every frustum point's cell: frustum
     /// `(u, v, d)` (float32 linspace / arange as the original), `q = post_rot⁻¹ ((u,v,d) - post_tran)`,
     /// ego `= (R K⁻¹) (q_x q_z, q_y q_z, q_z) + t`, cell = truncation toward zero of `(ego - lower) / step`,
     /// kept when inside the grid (all in float64); then sorts the kept points by cell (stable).

@@ -1,4 +1,4 @@
-//! Sparse → dense BEV scatter (ARCHITECTURE.md §4.1 `dense(encoder_bev)`, §4.6, `shaders/bev_scatter.wgsl`):
+//! Sparse → dense BEV scatter (docs/model.md §4.1 `dense(encoder_bev)`, §4.6, `shaders/bev_scatter.wgsl`):
 //! rows `[N, C]` at coords `[N, 4]` `(b, z, y, x)` on the `b = 0, z = 0` plane become `[C, Y, X]`, zeros
 //! elsewhere. The row count may be a GPU counter ([`Count::Device`]).
 //!

@@ -1,4 +1,4 @@
-//! The DAL head's per-proposal index and box steps (ARCHITECTURE.md §6.2-6.6, `shaders/box_decode.wgsl`):
+//! The DAL head's per-proposal index and box steps (docs/model.md §6.2-6.6, `shaders/box_decode.wgsl`):
 //! splitting the top-k flat indices into class and cell (with the one-hot class), the image sampling
 //! points, the box decoding with score, label and the `post_center_range` test, and the in-order
 //! compaction of the kept boxes into one detections buffer (the frame's only readback).

@@ -29,7 +29,7 @@ pub const ROW3_SHADER: Shader = Shader {
 /// (depthwise) or their dot products are this short (the 1x1 image normalisation, 3 terms). Others take
 /// the implicit GEMM even with few output channels: for the head's 10-class heatmap conv (256->10 3x3
 /// at 180x180, 2304 terms) its idle tile rows cost ~10x less than the direct kernel's scalar loop
-/// (README "Measured").
+/// (CHANGELOG.md, "Dense kernels").
 const DIRECT_BELOW: usize = 16;
 
 /// The geometry of a convolution (PyTorch's `Conv2d` arguments; `[height, width]` pairs).

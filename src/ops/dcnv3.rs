@@ -1,5 +1,5 @@
 //! DCNv3 grouped deformable sampling core (`shaders/dcnv3.wgsl`): InternImage's `DCNv3Function`
-//! forward, the part of MM-DCN between `input_proj` and `output_proj` (ARCHITECTURE.md §5.4).
+//! forward, the part of MM-DCN between `input_proj` and `output_proj` (docs/model.md §5.4).
 //!
 //! Everything is channels-last and chains without copies: `v = input_proj(x)` is a Linear's
 //! `[H*W, C]` output reshaped to `[H, W, C]`; the offsets `[Ho, Wo, G*K*K*2]` and masks

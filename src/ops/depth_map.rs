@@ -1,4 +1,4 @@
-//! LiDAR depth maps per camera (ARCHITECTURE.md §1, `shaders/depth_map.wgsl`): all input points
+//! LiDAR depth maps per camera (docs/model.md §1, `shaders/depth_map.wgsl`): all input points
 //! projected into every camera's input image, each pixel keeping its nearest depth in `[d0, d1)`.
 
 use super::matmul::idx;

@@ -1,5 +1,5 @@
 //! Hilbert-curve keys of voxels (`shaders/hilbert.wgsl`): the first step of the Mamba module's
-//! voxel ordering (ARCHITECTURE.md §4.5).
+//! voxel ordering (docs/model.md §4.5).
 //!
 //! The ordering chain on the GPU is `hilbert` (keys = curve index of each voxel's `(y, x)`) →
 //! radix sort of (key, value = voxel number 0..N) pairs, whose sorted values are the permutation

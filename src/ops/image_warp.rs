@@ -1,4 +1,4 @@
-//! Test-time image preparation on the GPU (ARCHITECTURE.md §1, `shaders/image_warp.wgsl`): the 8-bit
+//! Test-time image preparation on the GPU (docs/model.md §1, `shaders/image_warp.wgsl`): the 8-bit
 //! RGB source images of all cameras, uploaded packed, warped by one affine map into the network input
 //! `[ncam, 3, H_in, W_in]` f32 RGB 0..255, bit-exact with OpenCV 4.x `warpAffine` (INTER_LINEAR,
 //! constant-0 border). The channel reversal and normalisation are not here: the camera branch's first

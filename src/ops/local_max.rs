@@ -1,4 +1,4 @@
-//! The head's heatmap local-maximum suppression (ARCHITECTURE.md §6.2, `shaders/local_max.wgsl`).
+//! The head's heatmap local-maximum suppression (docs/model.md §6.2, `shaders/local_max.wgsl`).
 
 use super::matmul::idx;
 use super::{check_f32, check_nonempty, run_check, Check};

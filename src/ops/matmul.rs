@@ -18,7 +18,7 @@ pub const SUBGROUP_CORE: &str = include_str!("../../shaders/matmul_subgroup.wgsl
 /// products with many rows.
 pub const SUBGROUP_TALL_CORE: &str = include_str!("../../shaders/matmul_subgroup_tall.wgsl");
 /// The subgroup core with 64 rows per thread (a 256 x 64 tile): half the B loads of the 128-row tile again,
-/// ~1.1x its speed on lavapipe at 1024³ and 2048³ (README "Measured").
+/// ~1.1x its speed on lavapipe at 1024³ and 2048³ (CHANGELOG.md, "Dense kernels").
 pub const SUBGROUP_256_CORE: &str = include_str!("../../shaders/matmul_subgroup_256.wgsl");
 /// The subgroup core with a 64 x 32 tile (32 threads): for products whose N would leave half of the last
 /// 64-column tile idle (N = 96, 24, ...).
@@ -33,7 +33,7 @@ pub const MATMUL_ENV: &str = "BEVDILATION_MATMUL";
 /// How a workgroup shares operands.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MatmulCore {
-    /// A shared across a subgroup by shuffles, no workgroup memory (fastest on lavapipe, see ENGINE.md).
+    /// A shared across a subgroup by shuffles, no workgroup memory (fastest on lavapipe, see docs/benchmarks.md).
     Subgroup,
     /// A and B staged in workgroup memory (the standard for discrete GPUs; needs no subgroups).
     Tiled,

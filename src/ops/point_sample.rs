@@ -1,4 +1,4 @@
-//! Image feature per 3-D point (ARCHITECTURE.md §6.4, `shaders/point_sample.wgsl`): each point picks
+//! Image feature per 3-D point (docs/model.md §6.4, `shaders/point_sample.wgsl`): each point picks
 //! the camera that sees it nearest the principal column and samples that camera's feature map bilinearly.
 
 use super::matmul::idx;

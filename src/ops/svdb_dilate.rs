@@ -1,4 +1,4 @@
-//! SVDB dilation (ARCHITECTURE.md §4.4, `shaders/svdb_dilate.wgsl`): BEV cells predicted foreground
+//! SVDB dilation (docs/model.md §4.4, `shaders/svdb_dilate.wgsl`): BEV cells predicted foreground
 //! (`sigmoid(logit) > float32(fg_threshold)`) that hold no voxel become new voxels `(0, 0, y, x)` with
 //! the learned feature `add_features [C]`, appended in place after the existing voxels.
 //!

@@ -1,4 +1,4 @@
-//! SVDB sequence helpers (ARCHITECTURE.md §4.5):
+//! SVDB sequence helpers (docs/model.md §4.5):
 //! - [`svdb_pos`] (`shaders/svdb_pos.wgsl`): for each voxel `(b, z, y, x)` the 8 numbers
 //!   `y//P, x//P, y%P, x%P, (y+P/2)//P, (x+P/2)//P, (y+P/2)%P, (x+P/2)%P` (`P = pos_embed_period`) that
 //!   the `pos_embed` MLP reads, as f32 rows `[N, 8]`;

@@ -1,4 +1,4 @@
-//! Top-k of f32 scores (ARCHITECTURE.md §6.2, the head's proposals; `shaders/top_k.wgsl`): the `k`
+//! Top-k of f32 scores (docs/model.md §6.2, the head's proposals; `shaders/top_k.wgsl`): the `k`
 //! largest scores in descending order, ties broken by the lower index, as u32 indices and f32 values.
 //!
 //! Select, then sort: each score has a 32-bit key whose ascending order is the scores' descending

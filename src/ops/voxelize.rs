@@ -1,4 +1,4 @@
-//! Hard voxelization with the mean VFE (ARCHITECTURE.md §3.1–3.2, `shaders/voxelize.wgsl`), built from
+//! Hard voxelization with the mean VFE (docs/model.md §3.1–3.2, `shaders/voxelize.wgsl`), built from
 //! the crate's sort and compaction so that it is deterministic (bit-identical runs) and needs no host
 //! sync:
 //!

@@ -1,4 +1,4 @@
-//! CPU twin of `ops::box_decode` (ARCHITECTURE.md §6.3-6.6): the proposals' world centres, box
+//! CPU twin of `ops::box_decode` (docs/model.md §6.3-6.6): the proposals' world centres, box
 //! decoding, scores, labels and the `post_center_range` filter, in float32 as the original.
 
 /// The BEV grid geometry and the filter range of the decoding.

@@ -1,4 +1,4 @@
-//! CPU twin of the test-time image warp (ARCHITECTURE.md §1): OpenCV 4.x `warpAffine` INTER_LINEAR with a
+//! CPU twin of the test-time image warp (docs/model.md §1): OpenCV 4.x `warpAffine` INTER_LINEAR with a
 //! constant-0 border on an 8-bit RGB image, output float32. Written pixel by pixel from the formula:
 //! the source position of every output pixel is computed in float64 and quantised to 1/32 px, the
 //! bilinear weights are OpenCV's float32 table entries `(1 - fy/32)(1 - fx/32)` etc.
@@ -51,7 +51,7 @@ pub fn warp_affine(src: &[u8], src_hw: [usize; 2], m: &[[f64; 3]; 2], out_hw: [u
 }
 
 /// The network input's channel `c` from a warped RGB image: `(rgb[2 - c] - mean[c]) * (1/std[c])`
-/// (ARCHITECTURE.md §1's reversed channels, mean/std in the listed order, float32 reciprocal).
+/// (docs/model.md §1's reversed channels, mean/std in the listed order, float32 reciprocal).
 pub fn normalize(rgb: &[f32], hw: [usize; 2], mean: [f32; 3], std: [f32; 3]) -> Vec<f32> {
     let plane = hw[0] * hw[1];
     let mut out = vec![0.0f32; 3 * plane];

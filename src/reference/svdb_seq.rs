@@ -1,4 +1,4 @@
-//! CPU twins of the SVDB sequence helpers (`ops::svdb_seq`, ARCHITECTURE.md §4.5): the position-embedding
+//! CPU twins of the SVDB sequence helpers (`ops::svdb_seq`, docs/model.md §4.5): the position-embedding
 //! input and the branch sort keys.
 
 /// The 8 numbers of each `(b, z, y, x)` row: `y//P, x//P, y%P, x%P, (y+P/2)//P, (x+P/2)//P, (y+P/2)%P, (x+P/2)%P`.

@@ -2,7 +2,7 @@
 //!
 //! Frame: the ego frame (x forward, y left, z up), ground at `z = GROUND_Z = 0` (nuScenes' ego frame
 //! sits on the ground). A box is `(x, y, z_bottom, dx, dy, dz, yaw, vx, vy)` as the detector outputs
-//! it (ARCHITECTURE.md §6): `dx` runs along the heading `(cos yaw, sin yaw)`, the velocity is along
+//! it (docs/model.md §6): `dx` runs along the heading `(cos yaw, sin yaw)`, the velocity is along
 //! the heading for moving classes and zero for the static ones.
 
 use std::f64::consts::PI;

@@ -5,7 +5,7 @@
   (DEDBackbone / Lighting_ConvNet / SBDB, BN eps 1e-3) names its branch `downsample_layer` = conv1x1/stride + BN;
   the head's CustomResNet variant (eps 1e-5) names it `downsample` = a plain conv3x3 with bias.
 - `LevelEncoder` / `LevelDecoder`: the multi-level encoder and the ConvTranspose2d decoder of DEDBackbone
-  (ARCHITECTURE.md §4.2, §5.1-5.2), `x = decoder_norm(ReLU(BN(ConvT(x))) + skip)` from the coarsest level.
+  (docs/model.md §4.2, §5.1-5.2), `x = decoder_norm(ReLU(BN(ConvT(x))) + skip)` from the coarsest level.
 - `DEDBackbone`: encoder + decoder in one module (the SVDB `img_layer`); `Lighting_ConvNet` is the encoder alone.
 """
 import torch

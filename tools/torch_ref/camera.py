@@ -1,4 +1,4 @@
-"""Camera branch (ARCHITECTURE.md §1-§2): image normalisation, the LiDAR depth map per camera, ResNet
+"""Camera branch (docs/model.md §1-§2): image normalisation, the LiDAR depth map per camera, ResNet
 (`img_backbone`), CustomFPN (`img_neck`), the depth/context net (`img_view_transformer`) and the LSS lift-splat
 into the camera BEV map `img.bev [Cb, Y, X]`.
 

@@ -104,8 +104,8 @@ def identity_poses(inputs):
 
 
 def forward_head_through_sensor2ego(model, inputs):
-    """The model with the head's image sampling through inverse(sensor2ego) instead of sensor2keyego (§6.4's
-    literal text; the original code uses sensor2keyego, see README.md "Evidence")."""
+    """The model with the head's image sampling through inverse(sensor2ego) instead of sensor2keyego (a plain
+    reading of the model description; the original code uses sensor2keyego, see REFERENCE.md "Evidence")."""
     head = model.pts_bbox_head
     s2e = inputs["sensor2ego"].float()
     head.forward = lambda x, img_bev, fpn, K, s2k, rot, tran: type(head).forward(head, x, img_bev, fpn, K, s2e, rot,

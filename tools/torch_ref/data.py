@@ -1,15 +1,15 @@
 """Synthetic frame directories -> the reference model's `inputs` dict and ground-truth tensors, plus a cache.
 
-A frame directory (README.md "Frame format", src/frame.rs) holds frame.json, points.bin (float32 rows of
+A frame directory (docs/frame-format.md, src/frame.rs) holds frame.json, points.bin (float32 rows of
 `lidar.point_features` values), one PNG per camera and, for synthetic frames, gt.json (src/synth/mod.rs).
 
-- `read_frame(dir, cfg)` builds the model inputs exactly as the engine does (ARCHITECTURE.md §1): cameras in the
+- `read_frame(dir, cfg)` builds the model inputs exactly as the engine does (docs/model.md §1): cameras in the
   config's order, the test-time image warp (OpenCV 4.x warpAffine, INTER_LINEAR, constant-0 border, on the
   float32 source; bit-exact with the golden's `inputs/images`), `post_rot = diag(s, s, 1)` with `s` rounded to
   float32 and `post_tran = (-x0, -y0, 0)` (src/calib.rs `test_time_aug`), identity `bda`, per-camera `ego2global`
   (identity where absent).
 - `read_gt(dir)` gives the boxes as `(x, y, z_bottom, dx, dy, dz, yaw, vx, vy)` -- the engine's box layout
-  (ARCHITECTURE.md §6.6): the synthetic scene's `center` is the bottom centre, `dx` runs along the heading
+  (docs/model.md §6.6): the synthetic scene's `center` is the bottom centre, `dx` runs along the heading
   `(cos yaw, sin yaw)` (src/synth/scene.rs), which is what the decode's `dims = exp(dim)`, `z_bottom = height -
   dz/2` and `yaw = atan2(rot0, rot1)` produce.
 - `crop_points` drops points that can affect neither the voxelization (strictly inside the range) nor a LiDAR
@@ -56,7 +56,7 @@ def pose_matrix(value):
 
 
 def test_time_aug(cfg):
-    """(post_rot [3,3], post_tran [3]) float64 of ARCHITECTURE.md §1, `s` rounded to float32 as stored."""
+    """(post_rot [3,3], post_tran [3]) float64 of docs/model.md §1, `s` rounded to float32 as stored."""
     cam = cfg["camera"]
     (h_src, w_src), (h_in, w_in) = cam["src_size_hw"], cam["input_size_hw"]
     s = w_in / w_src + cam["resize_test"]
@@ -240,7 +240,7 @@ def frame_dirs(root):
 
 
 def bev_geometry(cfg):
-    """(x_min, y_min, cell size x, cell size y, X, Y) of the head's BEV grid (ARCHITECTURE.md §0, §6.6)."""
+    """(x_min, y_min, cell size x, cell size y, X, Y) of the head's BEV grid (docs/model.md §0, §6.6)."""
     r = cfg["lidar"]["point_cloud_range"]
     v = cfg["lidar"]["voxel_size"]
     f = cfg["head"]["out_size_factor"]

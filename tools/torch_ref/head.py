@@ -1,4 +1,4 @@
-"""DAL head (`pts_bbox_head`, ARCHITECTURE.md §6): dense heatmap from the fused LiDAR+camera BEV, 3x3 local-max
+"""DAL head (`pts_bbox_head`, docs/model.md §6): dense heatmap from the fused LiDAR+camera BEV, 3x3 local-max
 proposal selection, per-proposal queries (LiDAR BEV feature + class encoding, image feature sampled from the best
 camera's FPN map, camera-BEV feature), the prediction heads, scores and the box decode.
 

@@ -1,4 +1,4 @@
-"""2-D Hilbert index of BEV cells (ARCHITECTURE.md §4.5), the order of the voxels before the SVDB Mamba scan.
+"""2-D Hilbert index of BEV cells (docs/model.md §4.5), the order of the voxels before the SVDB Mamba scan.
 
 The official curve (Skilling's transpose with axes (y, x), y more significant, Gray-decoded) equals the classic
 `xy2d` recurrence with `y` as its first axis: quadrant by quadrant from the top level down, rotating/flipping

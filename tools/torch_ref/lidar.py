@@ -1,4 +1,4 @@
-"""LiDAR branch up to the BEV sparse tensor (ARCHITECTURE.md §3).
+"""LiDAR branch up to the BEV sparse tensor (docs/model.md §3).
 
 - `voxelize`: hard voxelization + mean VFE as mmcv's CPU `hard_voxelize` + HardSimpleVFE (§3.1-3.2): points
   strictly inside the range, voxel `floor((p - min) / size)` in float32 (a floor that lands on the grid size is

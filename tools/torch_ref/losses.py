@@ -1,6 +1,6 @@
 """Training targets and losses for BEVDilation on synthetic scenes (our own design, TransFusion/CenterPoint-style).
 
-The model's outputs this reads (torch-common.md interface, ARCHITECTURE.md §4.3, §6):
+The model's outputs this reads (torch-common.md interface, docs/model.md §4.3, §6):
 - `head.dense_heatmap [K,Y,X]` class logits per BEV cell,
 - `head.proposal_index [P]` (cell `y*X + x`), `head.proposal_class [P]`,
 - `head.res.{center [2,P], height [1,P], dim [3,P], rot [2,P], vel [2,P], heatmap [K,P]}`,

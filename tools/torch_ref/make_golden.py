@@ -9,8 +9,8 @@ names, and every named intermediate of `BEVDilation` (eval mode), in the layout 
 The weights are scaled so that every branch matters: BN running statistics are calibrated on the frame's own
 activations (then perturbed), the foreground-logit bias is placed in a gap of the logits so that a real fraction
 of cells passes the threshold, layer-scale gammas are O(1), the Mamba step sizes are in the range where the scan
-carries state across many voxels, the DCN offsets are O(1 px). Inputs are cleaned of ties (see README.md,
-"Golden cases"). With --weight-dtype f16 the weights are rounded to float16 as soon as they are drawn or
+carries state across many voxels, the DCN offsets are O(1 px). Inputs are cleaned of ties (see REFERENCE.md,
+"Generating a case"). With --weight-dtype f16 the weights are rounded to float16 as soon as they are drawn or
 calibrated, so the expected tensors are exactly f32 inference with the widened f16 weights; BN running
 statistics stay f32.
 """

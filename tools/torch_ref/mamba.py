@@ -1,4 +1,4 @@
-"""RMSNorm and the Mamba mixer of mamba-ssm 1.1.2 (ARCHITECTURE.md §4.5), for one sequence `[L, C]`.
+"""RMSNorm and the Mamba mixer of mamba-ssm 1.1.2 (docs/model.md §4.5), for one sequence `[L, C]`.
 
 Mamba (d_inner = expand*C, dt_rank = ceil(C/16)), keys as the official layout: `in_proj` (no bias) -> x, z;
 x = SiLU(depthwise causal conv1d, kernel d_conv, bias); `x_proj` (no bias) -> dt [dt_rank], B, C [d_state];

@@ -1,4 +1,4 @@
-"""`pts_middle_encoder`: the LiDAR branch (voxelization, sparse encoder) and the SVDB (ARCHITECTURE.md §3-4).
+"""`pts_middle_encoder`: the LiDAR branch (voxelization, sparse encoder) and the SVDB (docs/model.md §3-4).
 
 `SparseMiddleEncoder(cfg).forward(points [N,5], img_bev [Cb,Y,X]) -> dict` of the golden's `lidar.*` and `svdb.*`
 names. Sparse outputs are sorted by (b, z, y, x) as the golden stores them; inside, every tensor keeps the order

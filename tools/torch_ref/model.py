@@ -1,4 +1,4 @@
-"""The whole BEVDilation model (ARCHITECTURE.md): `BEVDilation(cfg)`, an nn.Module whose state_dict keys and
+"""The whole BEVDilation model (docs/model.md): `BEVDilation(cfg)`, an nn.Module whose state_dict keys and
 shapes are exactly the official ones (shared/weights/names-*.txt), and whose forward(inputs) returns the golden's
 named intermediates (`img.*`, `lidar.*`, `svdb.*`, `sbdb.*`, `head.*`, `final.*`, batch dimension dropped).
 

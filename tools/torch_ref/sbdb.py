@@ -1,4 +1,4 @@
-"""SBDB cascade (`pts_backbone`, Cascade_SBDB; ARCHITECTURE.md §5): the camera-BEV level encoder
+"""SBDB cascade (`pts_backbone`, Cascade_SBDB; docs/model.md §5): the camera-BEV level encoder
 (`img_layers.0`, Lighting_ConvNet), then `num_layers` SBDB layers, each a DEDBackbone-style encoder/decoder on the
 running LiDAR BEV map whose coarser levels end in BasicBlockDCN blocks: a post-norm, layer-scaled block around an
 MM-DCN (DCNv3 whose offsets and masks come from a LiDAR+camera guide, sampling LiDAR features only).

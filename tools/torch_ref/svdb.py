@@ -1,4 +1,4 @@
-"""SVDB, the Sparse Voxel Dilation Block `pts_middle_encoder.SVDB.*` (ARCHITECTURE.md §4).
+"""SVDB, the Sparse Voxel Dilation Block `pts_middle_encoder.SVDB.*` (docs/model.md §4).
 
 1. dense LiDAR BEV of the encoder's BEV voxels; 2. `img_layer` (DEDBackbone, from blocks.py) on the camera BEV;
 3. `fg_pred` on concat(lidar BEV, image BEV) -> foreground logits [Y,X];

@@ -1,7 +1,7 @@
 """Side-by-side activation statistics of golden cases (is every stage alive, is anything exploding?).
 
 usage: python -m tools.torch_ref.case_stats A.safetensors [B.safetensors ...]
-(e.g. a new make_golden.py case next to shared/golden/tiny-seed100.safetensors)
+(e.g. a new make_golden.py case next to tests/data/golden/tiny-seed100.safetensors)
 Prints, per expected/* float tensor: the RMS and the fraction of non-zero entries in each file.
 """
 

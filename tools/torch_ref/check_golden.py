@@ -1,10 +1,10 @@
-"""Check the PyTorch reference against a golden case: shared/golden/tiny-seed100.safetensors (default; f32 weights,
+"""Check the PyTorch reference against a golden case: tests/data/golden/tiny-seed100.safetensors (default; f32 weights,
 identity poses) or tests/data/tiny-seed7-ego.safetensors (f16 weights, per-camera ego2global: checks sensor2keyego).
 
   python -m tools.torch_ref.check_golden [--golden F] [--config C] [--stages] [--grad] [--time]
       [--readings] [--threads N]
 
-1. state_dict keys and shapes equal shared/weights/names-{tiny,nuscenes}.txt (both configs built);
+1. state_dict keys and shapes equal tests/data/weights/names-{tiny,nuscenes}.txt (both configs built);
 2. the golden `weights/*` load with strict=True (f16 weights widen to f32 on the copy, as the engine's loader);
    the full forward in eval mode on `inputs/*`; every `expected/*` tensor the outputs hold is compared: integer
    tensors exactly, floats by max abs and max rel (= max|got - want| / max|want|) against a tolerance (1e-4:

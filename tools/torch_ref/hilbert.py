@@ -3,7 +3,7 @@
 The official curve (Skilling's transpose with axes (y, x), y more significant, Gray-decoded) equals the classic
 `xy2d` recurrence with `y` as its first axis: quadrant by quadrant from the top level down, rotating/flipping
 the remaining coordinates into the sub-square's frame. Vectorised over cells (a loop over the `rank` levels
-only). Checked against shared/hilbert-reference.json in tests_lidar.py.
+only). Checked against tests/data/hilbert-reference.json in tests_lidar.py.
 """
 import math
 

@@ -1,5 +1,5 @@
 """Generate a golden case for the engine's parity tests: a synthetic frame, random weights under the official
-names, and every named intermediate of `BEVDilation` (eval mode), in the layout of shared/golden
+names, and every named intermediate of `BEVDilation` (eval mode), in the layout of tests/data/golden
 (weights/…, inputs/…, expected/…), plus a sidecar JSON describing the case and its safety margins.
 
   python -m tools.torch_ref.make_golden --seed 7 --out tests/data/tiny-seed7-ego.safetensors \\
@@ -625,7 +625,7 @@ def main():
             note="expected names where the alternative reading's result differs from this case's (floats: max rel "
             "error to the tensor's max magnitude, above 1e-4; integers: mismatching entries; 'shape': different "
             "size); identity_ego2global: ego2global replaced by identity; head_through_sensor2ego: the head "
-            "projects the proposals with inverse(sensor2ego) (ARCHITECTURE §6.4's text) instead of sensor2keyego "
+            "projects the proposals with inverse(sensor2ego) (a documented reading of the original) instead of sensor2keyego "
             "(the code)", **readings),
         points_in_range=int(out["lidar.points_in_range"]))
     ncam = inputs["images"].shape[0]

@@ -1,5 +1,5 @@
 """The whole BEVDilation model (docs/model.md): `BEVDilation(cfg)`, an nn.Module whose state_dict keys and
-shapes are exactly the official ones (shared/weights/names-*.txt), and whose forward(inputs) returns the golden's
+shapes are exactly the official ones (tests/data/weights/names-*.txt), and whose forward(inputs) returns the golden's
 named intermediates (`img.*`, `lidar.*`, `svdb.*`, `sbdb.*`, `head.*`, `final.*`, batch dimension dropped).
 
 inputs (the golden's `inputs/*` names, batch-free): points [N,5], images [Ncam,3,H,W] RGB 0..255 after the

@@ -1,6 +1,6 @@
 """Tests of the LiDAR branch and the SVDB (run: `python -m tools.torch_ref.tests_lidar` from the repository root).
 
-1. The golden case (shared/golden/tiny-seed100.safetensors, eval mode, `expected/img.bev` as the camera
+1. The golden case (tests/data/golden/tiny-seed100.safetensors, eval mode, `expected/img.bev` as the camera
    BEV so this part is checked on its own): every `lidar.*` and `svdb.*` tensor the golden holds. Integer
    tensors (sites, counts, masks, Hilbert keys) must be equal; float tensors within `max|a-b| <= tol * max|b|`
    (tol 1e-6 for the voxel means, 1e-4 through the deep stacks, per the golden's README). Also the

@@ -10,13 +10,14 @@
 //!   §1), a frame-level `ego2global` (the ego pose the points are expressed in — for nuScenes frames
 //!   CAM_FRONT's, as the original's `ToEgo` — for exporting boxes to the global frame) and
 //!   `sample_token` (nuScenes).
-//! - images: PNG (RGB or RGBA, alpha ignored) or JPEG (RGB), at the config's `camera.src_size_hw`.
+//! - images: PNG (RGB or RGBA, alpha ignored) or JPEG (YCbCr, RGB or grayscale), at the config's
+//!   `camera.src_size_hw` (checked from the header, before the image is decoded).
 //!
 //! [`FrameData::read`] checks everything against the config and returns the cameras in the config's
 //! order; nothing is truncated or guessed: every mismatch is an error naming the file and field.
 
 use std::fs;
-use std::io::{BufReader, BufWriter, Cursor};
+use std::io::{BufWriter, Cursor};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -160,7 +161,6 @@ impl FrameData {
             return Err(file_err(&json_path, format!("cameras {missing:?} of the config are missing")));
         }
 
-        let [h, w] = cfg.camera.src_size_hw;
         let mut cameras = Vec::with_capacity(names.len());
         for name in names {
             let cam = json.cameras.iter().find(|c| &c.name == name).expect("checked above");
@@ -169,13 +169,7 @@ impl FrameData {
                 return Err(Error::Invalid(format!("{what}: intrinsics have a NaN or infinite value")));
             }
             let image_path = dir.join(&cam.image);
-            let image = read_image(&image_path)?;
-            if [image.height, image.width] != [h, w] {
-                return Err(file_err(
-                    &image_path,
-                    format!("is {}x{} (WxH); the config's camera.src_size_hw needs {w}x{h}", image.width, image.height),
-                ));
-            }
+            let image = read_image(&image_path, Some(cfg.camera.src_size_hw))?;
             cameras.push(CameraView {
                 name: name.clone(),
                 intrinsics: cam.intrinsics,
@@ -271,22 +265,46 @@ pub fn read_points(path: &Path, features: usize) -> Result<Vec<f32>> {
     Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
 }
 
-/// Decodes a PNG (RGB or RGBA, any bit depth, alpha dropped) or a JPEG (RGB), chosen by content.
-pub fn read_image(path: &Path) -> Result<RgbImage> {
+/// The most pixels [`read_image`] accepts when the caller expects no particular size (8192x8192).
+pub const MAX_IMAGE_PIXELS: usize = 1 << 26;
+
+/// Decodes a PNG (RGB or RGBA, any bit depth, alpha dropped) or a JPEG (YCbCr, RGB or grayscale),
+/// chosen by content, into 8-bit RGB.
+///
+/// `expected_hw` is the `[height, width]` the image must have; `None` accepts any size up to
+/// [`MAX_IMAGE_PIXELS`]. The size is checked from the header, before any pixel buffer is allocated.
+/// JPEGs decode through libjpeg-turbo with its default settings (ISLOW IDCT, fancy upsampling):
+/// bit for bit what Pillow's `Image.open(f).convert("RGB")` returns.
+pub fn read_image(path: &Path, expected_hw: Option<[usize; 2]>) -> Result<RgbImage> {
     let bytes = fs::read(path).map_err(|e| file_err(path, e))?;
     if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
-        decode_png(&bytes).map_err(|e| file_err(path, e))
+        decode_png(&bytes, expected_hw).map_err(|e| file_err(path, e))
     } else if bytes.starts_with(&[0xFF, 0xD8]) {
-        decode_jpeg(&bytes).map_err(|e| file_err(path, e))
+        decode_jpeg(&bytes, expected_hw).map_err(|e| file_err(path, e))
     } else {
         Err(file_err(path, "is neither a PNG nor a JPEG file"))
     }
 }
 
-fn decode_png(bytes: &[u8]) -> std::result::Result<RgbImage, String> {
+/// Checks a header's size against the expected `[height, width]` (or the limit without one).
+fn check_size(width: usize, height: usize, expected_hw: Option<[usize; 2]>) -> std::result::Result<(), String> {
+    match expected_hw {
+        Some([h, w]) if [height, width] != [h, w] => {
+            Err(format!("its header says {width}x{height} (WxH); {w}x{h} is expected"))
+        }
+        None if width == 0 || height == 0 || width.checked_mul(height).is_none_or(|n| n > MAX_IMAGE_PIXELS) => {
+            Err(format!("its header says {width}x{height} (WxH): not 1 to {MAX_IMAGE_PIXELS} pixels"))
+        }
+        _ => Ok(()),
+    }
+}
+
+fn decode_png(bytes: &[u8], expected_hw: Option<[usize; 2]>) -> std::result::Result<RgbImage, String> {
     let mut decoder = png::Decoder::new(Cursor::new(bytes));
     decoder.set_transformations(png::Transformations::normalize_to_color8());
     let mut reader = decoder.read_info().map_err(|e| e.to_string())?;
+    let header = reader.info();
+    check_size(header.width as usize, header.height as usize, expected_hw)?;
     let mut buf = vec![0; reader.output_buffer_size().ok_or("PNG too large")?];
     let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
     let (width, height) = (info.width as usize, info.height as usize);
@@ -299,14 +317,26 @@ fn decode_png(bytes: &[u8]) -> std::result::Result<RgbImage, String> {
     Ok(RgbImage { width, height, data })
 }
 
-fn decode_jpeg(bytes: &[u8]) -> std::result::Result<RgbImage, String> {
-    let mut decoder = jpeg_decoder::Decoder::new(BufReader::new(bytes));
-    let data = decoder.decode().map_err(|e| e.to_string())?;
-    let info = decoder.info().ok_or("JPEG without a header")?;
-    if info.pixel_format != jpeg_decoder::PixelFormat::RGB24 {
-        return Err(format!("JPEG pixel format {:?}: an RGB image is needed", info.pixel_format));
+fn decode_jpeg(bytes: &[u8], expected_hw: Option<[usize; 2]>) -> std::result::Result<RgbImage, String> {
+    let mut decompressor = turbojpeg::Decompressor::new().map_err(|e| e.to_string())?;
+    let header = decompressor.read_header(bytes).map_err(|e| e.to_string())?;
+    let (width, height) = (header.width, header.height);
+    check_size(width, height, expected_hw)?;
+    if matches!(header.colorspace, turbojpeg::Colorspace::CMYK | turbojpeg::Colorspace::YCCK) {
+        return Err(format!("JPEG colour space {:?}: a YCbCr, RGB or grayscale JPEG is needed", header.colorspace));
     }
-    Ok(RgbImage { width: info.width as usize, height: info.height as usize, data })
+    let mut data = vec![0; width * height * 3];
+    // TurboJPEG flags 0: ISLOW IDCT and fancy upsampling. Corrupt or truncated data is an error
+    // (TurboJPEG fails on libjpeg's warnings), never a partly gray image.
+    let image = turbojpeg::Image {
+        pixels: &mut data[..],
+        width,
+        pitch: width * 3,
+        height,
+        format: turbojpeg::PixelFormat::RGB,
+    };
+    decompressor.decompress(bytes, image).map_err(|e| e.to_string())?;
+    Ok(RgbImage { width, height, data })
 }
 
 /// Writes an 8-bit RGB PNG.

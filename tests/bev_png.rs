@@ -76,7 +76,7 @@ fn geometry_and_colours() {
 
     let path = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bev-synthetic.png");
     bevdilation::bev_png::write(&path, &scene()).unwrap();
-    assert_eq!(read_image(&path).unwrap(), render_bev(&scene(), bevdilation::bev_png::DEFAULT_MAP_SIZE));
+    assert_eq!(read_image(&path, None).unwrap(), render_bev(&scene(), bevdilation::bev_png::DEFAULT_MAP_SIZE));
 }
 
 #[test]

@@ -286,7 +286,7 @@ fn demo_command() {
     let file = DetectionsFile::read(&out.join("detections.json")).unwrap();
     assert!(file.boxes.windows(2).all(|w| w[0].score >= w[1].score), "scores descending");
     assert!(file.boxes.iter().all(|b| cfg.classes.contains(&b.label)));
-    let png = bevdilation::frame::read_image(&out.join("bev.png")).unwrap();
+    let png = bevdilation::frame::read_image(&out.join("bev.png"), None).unwrap();
     assert!(png.width > png.height && png.height >= 400, "a map with a legend panel: {}x{}", png.width, png.height);
     let frame = bevdilation::frame::FrameData::read(&out.join("frame"), &cfg).unwrap();
     assert!(frame.num_points() > 1000);

@@ -175,7 +175,11 @@ fn file_problems_are_errors_naming_the_file() {
     let small = RgbImage { width: 4, height: 2, data: vec![9; 24] };
     bevdilation::frame::write_png(&image, &small).unwrap();
     let e = read_err(&dir);
-    assert!(e.contains("CAM_BACK.png") && e.contains("src_size_hw"), "{e}");
+    let [h, w] = cfg.camera.src_size_hw;
+    assert!(
+        e.contains("CAM_BACK.png") && e.contains("4x2 (WxH)") && e.contains(&format!("{w}x{h} is expected")),
+        "{e}"
+    );
 
     fs::write(&image, b"not an image").unwrap();
     let e = read_err(&dir);
@@ -196,15 +200,12 @@ fn file_problems_are_errors_naming_the_file() {
 #[test]
 fn jpeg_decodes_as_pillow_does_and_rgba_drops_alpha() {
     let data = Path::new("tests/data/images");
-    let jpeg = read_image(&data.join("gradient.jpg")).unwrap();
-    let pillow = read_image(&data.join("gradient-jpg-decoded-by-pillow.png")).unwrap();
+    let jpeg = read_image(&data.join("gradient.jpg"), Some([12, 20])).unwrap();
+    let pillow = read_image(&data.join("gradient-jpg-decoded-by-pillow.png"), Some([12, 20])).unwrap();
     assert_eq!((jpeg.width, jpeg.height), (20, 12));
-    assert_eq!((pillow.width, pillow.height), (20, 12));
-    // Two JPEG decoders may round the inverse DCT differently: allow 2 levels of 255.
-    let worst = jpeg.data.iter().zip(&pillow.data).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
-    assert!(worst <= 2, "JPEG differs from Pillow's decode by {worst} levels");
+    assert!(jpeg == pillow, "JPEG differs from Pillow's decode"); // tests/jpeg.rs covers every JPEG kind
 
-    let rgba = read_image(&data.join("gradient-rgba.png")).unwrap();
+    let rgba = read_image(&data.join("gradient-rgba.png"), None).unwrap();
     assert_eq!((rgba.width, rgba.height, rgba.data.len()), (20, 12, 20 * 12 * 3));
     // The RGBA PNG was written from the lossless gradient: x*12, y*20, (7x + 11y) mod 256.
     for (i, px) in rgba.data.chunks_exact(3).enumerate() {
@@ -212,6 +213,8 @@ fn jpeg_decodes_as_pillow_does_and_rgba_drops_alpha() {
         assert_eq!(px, [(x * 12) as u8, (y * 20) as u8, ((x * 7 + y * 11) % 256) as u8], "pixel {x},{y}");
     }
 
-    let e = read_image(&data.join("gray.jpg")).unwrap_err().to_string();
-    assert!(e.contains("gray.jpg") && e.contains("RGB"), "{e}");
+    // A grayscale JPEG becomes gray RGB, as Pillow's convert("RGB") makes it.
+    let gray = read_image(&data.join("gray.jpg"), None).unwrap();
+    assert_eq!((gray.width, gray.height), (20, 12));
+    assert!(gray.data.chunks_exact(3).all(|p| p[0] == p[1] && p[1] == p[2]), "gray pixels have equal channels");
 }

@@ -166,7 +166,12 @@ fn cameras_in_config_order_with_their_poses() {
         let d = &nusc.sample_data[nusc.find("sample_data", &token).unwrap()];
         let k = &nusc.calibrated_sensor_of(d).camera_intrinsic;
         assert_eq!(cam.intrinsics.to_vec(), *k, "{}: intrinsics", cam.name);
-        assert_eq!(cam.image, bevdilation::frame::read_image(&path).unwrap(), "{}: image", cam.name);
+        assert_eq!(
+            cam.image,
+            bevdilation::frame::read_image(&path, Some(cfg.camera.src_size_hw)).unwrap(),
+            "{}: image",
+            cam.name
+        );
         assert_eq!([cam.image.height, cam.image.width], cfg.camera.src_size_hw);
     }
     // The frame's pose is CAM_FRONT's (the points' frame), not LIDAR_TOP's.

@@ -2,7 +2,7 @@
 
 gradient.jpg is decoded by Pillow (libjpeg) into gradient-jpg-decoded-by-pillow.png, the independent
 decode the engine's JPEG reader is compared with; gradient-rgba.png holds the exact gradient with an
-alpha channel; gray.jpg is a single-channel JPEG the reader must refuse.
+alpha channel; gray.jpg is a single-channel JPEG the reader turns into gray RGB.
 """
 from pathlib import Path
 

@@ -171,7 +171,6 @@ pub fn build_frame(nusc: &NuScenes, root: &Path, sample: &Sample, cfg: &Config, 
         .map_err(|e| Error::Data(format!("{EGO_CAM} reading {}: ego pose {e}", ego_cam.token)))?;
     transform_rows(&mut points, &mul4(&global2camego, &mul4(&lidarego2global, &lidar2ego)));
 
-    let [h, w] = cfg.camera.src_size_hw;
     let mut cameras = Vec::with_capacity(cfg.camera.names.len());
     for name in &cfg.camera.names {
         let data = key_reading(nusc, sample, name)?;
@@ -187,15 +186,7 @@ pub fn build_frame(nusc: &NuScenes, root: &Path, sample: &Sample, cfg: &Config, 
             }
         };
         let path = root.join(&data.filename);
-        let image = read_image(&path)?;
-        if [image.height, image.width] != [h, w] {
-            return Err(Error::Invalid(format!(
-                "{}: is {}x{} (WxH); the config's camera.src_size_hw needs {w}x{h}",
-                path.display(),
-                image.width,
-                image.height
-            )));
-        }
+        let image = read_image(&path, Some(cfg.camera.src_size_hw))?;
         cameras.push(CameraView {
             name: name.clone(),
             intrinsics,

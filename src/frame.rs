@@ -273,8 +273,9 @@ pub const MAX_IMAGE_PIXELS: usize = 1 << 26;
 ///
 /// `expected_hw` is the `[height, width]` the image must have; `None` accepts any size up to
 /// [`MAX_IMAGE_PIXELS`]. The size is checked from the header, before any pixel buffer is allocated.
-/// JPEGs decode through libjpeg-turbo with its default settings (ISLOW IDCT, fancy upsampling):
-/// bit for bit what Pillow's `Image.open(f).convert("RGB")` returns.
+/// JPEGs decode (zune-jpeg) bit for bit as libjpeg-turbo's defaults (ISLOW IDCT, fancy upsampling)
+/// do, i.e. as Pillow's `Image.open(f).convert("RGB")` in the original's loader
+/// (docs/image-decoding.md); corrupt or truncated data is an error.
 pub fn read_image(path: &Path, expected_hw: Option<[usize; 2]>) -> Result<RgbImage> {
     let bytes = fs::read(path).map_err(|e| file_err(path, e))?;
     if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
@@ -318,24 +319,24 @@ fn decode_png(bytes: &[u8], expected_hw: Option<[usize; 2]>) -> std::result::Res
 }
 
 fn decode_jpeg(bytes: &[u8], expected_hw: Option<[usize; 2]>) -> std::result::Result<RgbImage, String> {
-    let mut decompressor = turbojpeg::Decompressor::new().map_err(|e| e.to_string())?;
-    let header = decompressor.read_header(bytes).map_err(|e| e.to_string())?;
-    let (width, height) = (header.width, header.height);
+    use zune_jpeg::zune_core::{bytestream::ZCursor, colorspace::ColorSpace, options::DecoderOptions};
+    // Strict: corrupt or truncated data is an error, never a partly filled image. The size limit
+    // is ours (check_size), so zune's own is lifted to JPEG's largest.
+    let options = DecoderOptions::default()
+        .jpeg_set_out_colorspace(ColorSpace::RGB)
+        .set_strict_mode(true)
+        .set_max_width(usize::from(u16::MAX))
+        .set_max_height(usize::from(u16::MAX));
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
+    decoder.decode_headers().map_err(|e| e.to_string())?;
+    let (width, height) = decoder.dimensions().ok_or("JPEG without a frame header")?;
     check_size(width, height, expected_hw)?;
-    if matches!(header.colorspace, turbojpeg::Colorspace::CMYK | turbojpeg::Colorspace::YCCK) {
-        return Err(format!("JPEG colour space {:?}: a YCbCr, RGB or grayscale JPEG is needed", header.colorspace));
+    match decoder.input_colorspace().unwrap_or(ColorSpace::Unknown) {
+        ColorSpace::YCbCr | ColorSpace::RGB | ColorSpace::Luma => {}
+        other => return Err(format!("JPEG colour space {other:?}: a YCbCr, RGB or grayscale JPEG is needed")),
     }
     let mut data = vec![0; width * height * 3];
-    // TurboJPEG flags 0: ISLOW IDCT and fancy upsampling. Corrupt or truncated data is an error
-    // (TurboJPEG fails on libjpeg's warnings), never a partly gray image.
-    let image = turbojpeg::Image {
-        pixels: &mut data[..],
-        width,
-        pitch: width * 3,
-        height,
-        format: turbojpeg::PixelFormat::RGB,
-    };
-    decompressor.decompress(bytes, image).map_err(|e| e.to_string())?;
+    decoder.decode_into(&mut data).map_err(|e| e.to_string())?;
     Ok(RgbImage { width, height, data })
 }
 

@@ -155,19 +155,11 @@ fn a_size_other_than_the_expected_one_is_an_error_naming_both() {
 
 #[test]
 fn cmyk_and_corrupt_jpegs_are_errors() {
-    let cmyk = turbojpeg::Image {
-        pixels: &[0u8, 64, 128, 255][..],
-        width: 1,
-        pitch: 4,
-        height: 1,
-        format: turbojpeg::PixelFormat::CMYK,
-    };
-    let path = scratch("cmyk.jpg");
-    fs::write(&path, &*turbojpeg::compress(cmyk, 90, turbojpeg::Subsamp::None).unwrap()).unwrap();
-    let e = read_image(&path, None).unwrap_err().to_string();
-    assert!(e.contains("cmyk.jpg") && e.contains("YCbCr, RGB or grayscale JPEG is needed"), "{e}");
+    let path = Path::new("tests/data/images/cmyk.jpg");
+    let e = read_image(path, None).unwrap_err().to_string();
+    assert!(e.contains("cmyk.jpg") && e.contains("a YCbCr, RGB or grayscale JPEG is needed"), "{e}");
 
-    // Truncated scan data: libjpeg-turbo's "premature end" warning is an error, not a gray image.
+    // Truncated scan data is an error, not a partly filled image.
     let bytes = fs::read(Path::new(FIXTURE_DIR).join("baseline-420-48x32-q75.jpg")).unwrap();
     let path = scratch("truncated.jpg");
     fs::write(&path, &bytes[..bytes.len() * 3 / 4]).unwrap();

@@ -4,7 +4,7 @@ Each `NAME.jpg` is encoded by Pillow from a photo-like test pattern (smooth grad
 sharp-edged shapes: what makes IDCT, upsampling and colour-conversion rounding visible) and
 `NAME.png` is `Image.open("NAME.jpg").convert("RGB")`, the decode of libjpeg-turbo's defaults
 (ISLOW IDCT, fancy upsampling) the engine's reader must reproduce bit for bit. `VERSIONS.txt` records
-the Pillow and libjpeg-turbo that wrote them.
+the Pillow and libjpeg-turbo that wrote them. `../cmyk.jpg` is a CMYK JPEG the reader refuses.
 
     python3 -m venv .venv && .venv/bin/pip install Pillow
     .venv/bin/python tools/make_jpeg_fixtures.py
@@ -77,6 +77,8 @@ def main():
         img.save(jpg, **options)
         with Image.open(jpg) as decoded:
             decoded.convert("RGB").save(OUT / f"{name}.png", optimize=True)
+    # A CMYK JPEG (Adobe marker, four components), which the reader must refuse.
+    pattern(9, 7, 99).convert("CMYK").save(OUT.parent / "cmyk.jpg", quality=90)
     turbo = features.version_feature("libjpeg_turbo")
     (OUT / "VERSIONS.txt").write_text(f"Pillow {PIL.__version__}\nlibjpeg-turbo {turbo}\n")
     total = sum(p.stat().st_size for p in OUT.iterdir())

@@ -30,6 +30,7 @@ const FIXTURES: &[&str] = &[
     "progressive-restart-420-45x29",
     "restart-blocks-420-50x34",
     "restart-rows-444-37x21",
+    "rgb-444-21x15",
 ];
 
 /// Pillow's decode of `NAME.jpg`, read with the png crate: `(width, height, rgb)`.

@@ -38,6 +38,8 @@ FIXTURES = {
         29,
         dict(quality=90, subsampling=2, progressive=True, restart_marker_blocks=3),
     ),
+    # RGB colour space (Adobe marker, transform 0): no YCbCr conversion.
+    "rgb-444-21x15": (21, 15, dict(quality=90, subsampling=0, keep_rgb=True)),
     "gray-23x19": (23, 19, dict(quality=90)),
     "gray-progressive-18x13": (18, 13, dict(quality=85, progressive=True)),
 }

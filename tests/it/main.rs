@@ -33,6 +33,7 @@ mod hash_table;
 mod head;
 mod hilbert;
 mod image_warp;
+mod jpeg;
 mod layer_norm;
 mod local_max;
 mod mamba;

@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """Writes shaders/conv2d_row3.wgsl: the subgroup conv2d kernel for kernel width 3 (stride 1, padding 1,
 dilation 1 along x), unrolled like the matmul subgroup core (see gen_matmul_subgroup.py for why).
-Edit this script, not the shader, then run `python3 tools/gen_conv2d_row3.py`.
+Edit this script, not the shader, then run `python3 tools/gen_conv2d_row3.py`. OUT=PATH writes elsewhere, as
+tests/shaders.rs does to check the file matches.
 """
+import os
 import pathlib
 
 ROWS = 16  # output channels per thread
@@ -135,6 +137,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
 {stores}
 }}
 """
-out = pathlib.Path(__file__).resolve().parent.parent / "shaders" / "conv2d_row3.wgsl"
+default = pathlib.Path(__file__).resolve().parent.parent / "shaders" / "conv2d_row3.wgsl"
+out = pathlib.Path(os.environ["OUT"]) if "OUT" in os.environ else default
 out.write_text(src)
 print(f"wrote {out}")

@@ -31,6 +31,14 @@ pub(super) struct PipelineCache {
 }
 
 impl Gpu {
+    /// The names of the shaders compiled on this device so far (the registry test checks that the
+    /// self-checks reach every shader).
+    pub fn compiled_shaders(&self) -> Vec<&'static str> {
+        let mut names: Vec<&'static str> = self.pipelines.modules.lock().unwrap().keys().copied().collect();
+        names.sort();
+        names
+    }
+
     /// The compute pipeline for `entry` of `shader` specialised by WGSL `override` `constants`,
     /// compiled on first use and shared afterwards.
     pub fn pipeline(

@@ -5,7 +5,7 @@
 //! `cargo run --release --example conv_probe -- ROUNDS`
 use std::time::Instant;
 
-use bevdilation::ops::conv2d::{Conv2d, Conv2dDesc, ROW3_SHADER, SHADERS};
+use bevdilation::ops::conv2d::{Conv2d, Conv2dDesc, Params, ROW3_SHADER, SHADERS};
 use bevdilation::ops::matmul::Epilogue;
 use bevdilation::reference::Rng;
 use bevdilation::{DType, Gpu};
@@ -47,7 +47,27 @@ fn main() {
         let consts =
             [("A_VEC4", 1.0), ("WT_ROW3", 0.0), ("ACT", 0.0), ("HAS_BIAS", 0.0), ("RES", 0.0), ("HAS_POST", 0.0)];
         let pl = gpu.pipeline(&SHADERS.subgroup, "main", &consts).unwrap();
-        let p = [cin, h, w, cout, h, w, k, k, 1, 1, k / 2, k / 2, 1, 1, 1, 0, 0, 0].map(|v| v as u32);
+        let u = |v: usize| v as u32;
+        let p = Params {
+            cin: u(cin),
+            h: u(h),
+            w: u(w),
+            cout: u(cout),
+            ho: u(h),
+            wo: u(w),
+            kh: u(k),
+            kw: u(k),
+            sh: 1,
+            sw: 1,
+            ph: u(k / 2),
+            pw: u(k / 2),
+            dh: 1,
+            dw: 1,
+            groups: 1,
+            x_off: 0,
+            out_off: 0,
+            res_off: 0,
+        };
         let dummy = gpu.zeros(&[4], DType::F32).unwrap();
         let tiles = cout.div_ceil(64) * (h * w).div_ceil(64);
         let old = gpu

@@ -11,6 +11,11 @@ const THREADS: usize = 64 * 256;
 /// FMA steps per thread (below lavapipe's 65535 loop iterations).
 const ITERS: u32 = 2048;
 
+bevdilation::shader_params! {
+    /// The probes' uniform.
+    pub struct Params { pub iters: u32, pub pad0: u32, pub pad1: u32, pub pad2: u32 }
+}
+
 const ARITH_F32: Shader = Shader {
     name: "probe_f32",
     parts: &["
@@ -100,7 +105,7 @@ fn main() {
     let words: Vec<u32> = (0..4096u32).map(|i| (0.999f32 + i as f32 * 1e-7).to_bits()).collect();
     let halves: Vec<half::f16> = (0..8192).map(|i| half::f16::from_f32(0.999 + (i % 8) as f32 * 1e-4)).collect();
     let (w32, w16) = (gpu.upload(&words, &[4096]).unwrap(), gpu.upload(&halves, &[8192]).unwrap());
-    let params = [ITERS, 0, 0, 0];
+    let params = Params { iters: ITERS, pad0: 0, pad1: 0, pad2: 0 };
     let grid = || gpu.grid((THREADS / 64) as u64).unwrap();
     let mut variants = vec![];
     let k = |shader: &Shader, consts: &[(&str, f64)], tensors: &[&bevdilation::Tensor]| {

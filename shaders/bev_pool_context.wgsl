@@ -4,9 +4,9 @@
 // One thread per output quad; 256 threads per workgroup; the grid may be split over x, y, z
 // (linear index = x + nx * (y + ny * z)).
 
-struct Params { pixels: u32, hw: u32, channels: u32, c4: u32, ctx_off: u32 }
+struct ContextParams { pixels: u32, hw: u32, channels: u32, c4: u32, ctx_off: u32 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: ContextParams;
 @group(0) @binding(1) var<storage, read> context: array<f32>;
 @group(0) @binding(2) var<storage, read_write> ctx_out: array<vec4<f32>>;
 

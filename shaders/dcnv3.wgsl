@@ -27,7 +27,7 @@ const WG: u32 = 64u;
 struct Params {
     h_in: u32, w_in: u32, h_out: u32, w_out: u32,
     groups: u32, group_elems: u32, chunks: u32, k: u32,
-    stride: u32, pad: u32, dilation: u32, offset_scale: u32,
+    stride: u32, pad: u32, dilation: u32, offset_scale: f32,
     v_off: u32, off_off: u32, mask_off: u32, out_off: u32,
     off_stride: u32, mask_stride: u32, n: u32,
 }
@@ -56,7 +56,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let kk = p.k * p.k;
     let row = p.groups * p.group_elems;  // T elements per input pixel
 
-    let s = bitcast<f32>(p.offset_scale);
+    let s = p.offset_scale;
     let half = i32((p.dilation * (p.k - 1u)) >> 1u);
     let x0 = f32(i32(wo * p.stride) + half - i32(p.pad)) - f32(half) * s;
     let y0 = f32(i32(ho * p.stride) + half - i32(p.pad)) - f32(half) * s;

@@ -29,7 +29,7 @@
 
 const EMPTY: u32 = 0xFFFFFFFFu;
 
-struct Params {
+struct MapParams {
     count_off: u32, cap_in: u32, cap_out: u32, kvol: u32,
     in_d: u32, in_h: u32, in_w: u32, coords_off: u32,
     out_d: u32, out_h: u32, out_w: u32, mode: u32,
@@ -39,7 +39,7 @@ struct Params {
     perm_off: u32, masks_off: u32, chunk_rows: u32, n_chunks: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: MapParams;
 @group(0) @binding(1) var<storage, read> count: array<u32>;
 // keys, candidates, queries.
 @group(0) @binding(2) var<storage, read> coords: array<i32>;

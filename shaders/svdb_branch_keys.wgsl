@@ -7,9 +7,9 @@
 // Layout: keys, fwd, bwd are [cap] u32 from elements keys_off, 0, 0; count is a u32 buffer.
 // 256 threads per workgroup, one row each; the grid may be split over x, y, z.
 
-struct Params { cap: u32, count_off: u32, keys_off: u32, bits: u32 }
+struct KeysParams { cap: u32, count_off: u32, keys_off: u32, bits: u32 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: KeysParams;
 @group(0) @binding(1) var<storage, read> count: array<u32>;
 @group(0) @binding(2) var<storage, read> keys: array<u32>;
 @group(0) @binding(3) var<storage, read_write> fwd: array<u32>;

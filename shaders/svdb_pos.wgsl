@@ -4,9 +4,9 @@
 // Layout: coords is [capacity, 4] int32 rows from element coords_off; pos is [capacity, 8] f32 from
 // element pos_off. 256 threads per workgroup, one voxel each; the grid may be split over x, y, z.
 
-struct Params { n: u32, coords_off: u32, pos_off: u32, period: u32 }
+struct PosParams { n: u32, coords_off: u32, pos_off: u32, period: u32 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: PosParams;
 @group(0) @binding(1) var<storage, read> coords: array<i32>;
 @group(0) @binding(2) var<storage, read_write> pos: array<f32>;
 

@@ -5,7 +5,7 @@ use std::sync::atomic::Ordering;
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
-use super::{Gpu, Tensor};
+use super::{Gpu, ShaderParams, Tensor};
 use crate::error::{Error, Result};
 
 /// How many workgroups a kernel launches.
@@ -120,26 +120,27 @@ impl Gpu {
         Ok(Grid::Direct(split_grid(n, self.limits().max_compute_workgroups_per_dimension)?))
     }
 
-    /// Prepares a dispatch of `pipeline` with `params` (u32 words; f32 values as bits) as its
-    /// uniform and `tensors` bound whole, in order, from binding 1.
-    pub fn kernel(
+    /// Prepares a dispatch of `pipeline` with `params` (the shader's `Params` struct) as its uniform
+    /// and `tensors` bound whole, in order, from binding 1.
+    pub fn kernel<P: ShaderParams>(
         &self,
         label: impl Into<String>,
         pipeline: Arc<wgpu::ComputePipeline>,
-        params: &[u32],
+        params: &P,
         tensors: &[&Tensor],
         grid: Grid,
     ) -> Result<Kernel> {
         let label = label.into();
-        let mut words = params.to_vec();
-        words.resize(params.len().max(4).div_ceil(4) * 4, 0);
+        // Uniform bindings are read in 16-byte rows: pad the struct to whole rows.
+        let mut bytes = bytemuck::bytes_of(params).to_vec();
+        bytes.resize(bytes.len().max(16).div_ceil(16) * 16, 0);
         let uniform = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("params"),
-            size: (words.len() * 4) as u64,
+            size: bytes.len() as u64,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        self.queue.write_buffer(&uniform, 0, bytemuck::cast_slice(&words));
+        self.queue.write_buffer(&uniform, 0, &bytes);
         let kernel = Kernel {
             label,
             pipeline,

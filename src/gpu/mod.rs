@@ -5,12 +5,15 @@
 
 mod kernel;
 mod memory;
+mod params;
 mod pipeline;
 mod pool;
 mod tensor;
 
+pub use crate::shader_params;
 pub use kernel::{split_grid, Flops, Grid, Kernel, KernelTime, TimedRun};
 pub use memory::{Allocation, MemoryReport, MemoryScope};
+pub use params::{ParamsField, ParamsLayout, ShaderParams};
 pub use pipeline::{Shader, ACTIVATION};
 pub use pool::{ActivationPool, PoolSummary};
 pub use tensor::{DType, Element, Readback, Tensor};

@@ -8,12 +8,22 @@ use super::matmul::idx;
 use super::{check_f32, run_check, Check};
 use crate::calib::{inverse3, mul3, CameraCalib, Mat3};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{bev_pool as reference, rig::random_rig, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "bev_pool", parts: &[include_str!("../../shaders/bev_pool.wgsl")] };
 pub const CONTEXT_SHADER: Shader =
     Shader { name: "bev_pool_context", parts: &[include_str!("../../shaders/bev_pool_context.wgsl")] };
+
+shader_params! {
+    /// `bev_pool.wgsl`'s uniform: cells `[gx * gy]`, channels and their quads, and the tensors' offsets.
+    pub struct Params { pub cells: u32, pub channels: u32, pub c4: u32, pub groups: u32, pub depth_off: u32, pub out_off: u32 }
+}
+
+shader_params! {
+    /// `bev_pool_context.wgsl`'s uniform.
+    pub struct ContextParams { pub pixels: u32, pub hw: u32, pub channels: u32, pub c4: u32, pub ctx_off: u32 }
+}
 
 /// Most channel quads one thread accumulates (the shader's accumulator array): 32 channels.
 pub const MAX_QUADS_PER_THREAD: usize = 8;
@@ -278,8 +288,13 @@ impl BevPool {
             idx(OP, t.offset() + t.numel())?;
         }
         let context_t = gpu.zeros(&[pixels, 4 * c4], DType::F32)?;
-        let params =
-            [pixels, h * w, c, c4, context.offset()].into_iter().map(|v| idx(OP, v)).collect::<Result<Vec<u32>>>()?;
+        let params = ContextParams {
+            pixels: idx(OP, pixels)?,
+            hw: idx(OP, h * w)?,
+            channels: idx(OP, c)?,
+            c4: idx(OP, c4)?,
+            ctx_off: idx(OP, context.offset())?,
+        };
         let label = format!("bev_pool {}x{}x{h}x{w} -> {c}x{gy}x{gx}", self.ncam, self.depth_count);
         let ctx_kernel = gpu.kernel(
             format!("{label} context"),
@@ -289,10 +304,14 @@ impl BevPool {
             gpu.grid(((pixels * c4) as u64).div_ceil(256))?,
         )?;
         let groups = c4 / v;
-        let params = [gx * gy, c, c4, groups, depth_prob.offset(), out.offset()]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
+        let params = Params {
+            cells: idx(OP, gx * gy)?,
+            channels: idx(OP, c)?,
+            c4: idx(OP, c4)?,
+            groups: idx(OP, groups)?,
+            depth_off: idx(OP, depth_prob.offset())?,
+            out_off: idx(OP, out.offset())?,
+        };
         let threads = idx(OP, gx * gy * groups)?;
         let pool = gpu.kernel(
             format!("{label} pool (v{v})"),

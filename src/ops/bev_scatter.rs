@@ -12,12 +12,26 @@ use super::matmul::idx;
 use super::scan::{CountSource, Passes};
 use super::{check_f32, run_check, Check, Count};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
 use crate::reference::{bev_scatter as reference, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "bev_scatter", parts: &[include_str!("../../shaders/bev_scatter.wgsl")] };
 
 const OP: &str = "bev_scatter";
+
+shader_params! {
+    /// `bev_scatter.wgsl`'s uniform.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub channels: u32,
+        pub ny: u32,
+        pub nx: u32,
+        pub rows_off: u32,
+        pub coords_off: u32,
+        pub dense_off: u32,
+    }
+}
 
 /// A prepared scatter of up to `capacity` rows of `channels` features onto a `[Y, X]` grid.
 #[derive(Debug)]
@@ -87,16 +101,16 @@ impl BevScatter {
             idx(OP, t.offset() + t.numel())?;
         }
         let src = CountSource::new(gpu, OP, count, self.capacity)?;
-        let p = [
-            src.tensor.offset() as u32,
-            self.capacity as u32,
-            c as u32,
-            ny as u32,
-            nx as u32,
-            rows.offset() as u32,
-            coords.offset() as u32,
-            dense.offset() as u32,
-        ];
+        let p = Params {
+            count_off: src.tensor.offset() as u32,
+            cap: self.capacity as u32,
+            channels: c as u32,
+            ny: ny as u32,
+            nx: nx as u32,
+            rows_off: rows.offset() as u32,
+            coords_off: coords.offset() as u32,
+            dense_off: dense.offset() as u32,
+        };
         let (occ, stats, ct) = (&self.occupancy, &self.stats, &src.tensor.clone());
         let clear = gpu.kernel(
             format!("{OP}.clear"),

@@ -6,7 +6,7 @@
 use super::matmul::idx;
 use super::{run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::model::report::FrameReport;
 use crate::reference::box_decode::Geometry;
 use crate::reference::{Rng, Tol};
@@ -14,6 +14,27 @@ use crate::reference::{Rng, Tol};
 pub const SHADER: Shader = Shader { name: "box_decode", parts: &[include_str!("../../shaders/box_decode.wgsl")] };
 
 const OP: &str = "box_decode";
+
+shader_params! {
+    /// `box_decode.wgsl`'s uniform: proposals, classes, the BEV map and its geometry; `channels` is the gathered
+    /// map's (gather only).
+    pub struct Params {
+        pub n: u32,
+        pub ncls: u32,
+        pub nx: u32,
+        pub plane: u32,
+        pub scale_x: f32,
+        pub scale_y: f32,
+        pub voxel_x: f32,
+        pub voxel_y: f32,
+        pub min_x: f32,
+        pub min_y: f32,
+        pub channels: u32,
+        pub _p1: u32,
+        pub range_lo: [f32; 4],
+        pub range_hi: [f32; 4],
+    }
+}
 /// The most proposals (the top-k limit).
 pub const MAX_PROPOSALS: usize = super::top_k::MAX_K;
 /// Regression outputs per proposal: center 2, height 1, dim 3, rot 2, vel 2.
@@ -29,7 +50,7 @@ pub struct BoxDecode {
     pub n: usize,
     pub ncls: usize,
     pub geometry: Geometry,
-    params: Vec<u32>,
+    params: Params,
 }
 
 fn check(t: &Tensor, dtype: DType, shape: &[usize], what: &str) -> Result<()> {
@@ -57,14 +78,22 @@ impl BoxDecode {
             );
         }
         idx(OP, ncls * g.nx * g.ny)?;
-        let fb = |v: f32| v.to_bits();
-        let mut params = vec![n as u32, ncls as u32, g.nx as u32, (g.nx * g.ny) as u32];
-        params.extend([g.scale, g.scale, g.voxel[0], g.voxel[1], g.min[0], g.min[1]].map(fb));
-        params.extend([0, 0]);
-        for half in [&g.range[..3], &g.range[3..]] {
-            params.extend(half.iter().map(|&v| fb(v)));
-            params.push(0);
-        }
+        let params = Params {
+            n: n as u32,
+            ncls: ncls as u32,
+            nx: g.nx as u32,
+            plane: (g.nx * g.ny) as u32,
+            scale_x: g.scale,
+            scale_y: g.scale,
+            voxel_x: g.voxel[0],
+            voxel_y: g.voxel[1],
+            min_x: g.min[0],
+            min_y: g.min[1],
+            channels: 0,
+            _p1: 0,
+            range_lo: [g.range[0], g.range[1], g.range[2], 0.0],
+            range_hi: [g.range[3], g.range[4], g.range[5], 0.0],
+        };
         Ok(BoxDecode { n, ncls, geometry, params })
     }
 
@@ -99,8 +128,7 @@ impl BoxDecode {
         check(prop, DType::U32, &[2, self.n], "prop")?;
         check(map, DType::F32, &[c, self.geometry.ny, self.geometry.nx], "map")?;
         check(out, DType::F32, &[self.n, c], "out")?;
-        let mut params = self.params.clone();
-        params[10] = idx(OP, c)?;
+        let params = Params { channels: idx(OP, c)?, ..self.params };
         let pipeline = gpu.pipeline(&SHADER, "gather", &[])?;
         let threads = idx(OP, self.n * c)? as usize;
         gpu.kernel(

@@ -6,13 +6,28 @@ use super::elementwise::Act;
 use super::seq::{LenBuffer, MatView, SeqLen};
 use super::{run_check, Check};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 use crate::reference::{causal_conv1d as reference, Rng, Tol};
 
 pub const SHADER: Shader =
     Shader { name: "causal_conv1d", parts: &[ACTIVATION, include_str!("../../shaders/causal_conv1d.wgsl")] };
 
 const OP: &str = "causal_conv1d";
+
+shader_params! {
+    /// `causal_conv1d.wgsl`'s uniform: the sequence capacity, channels, and the views' offsets and row strides.
+    pub struct Params {
+        pub l_max: u32,
+        pub d: u32,
+        pub len_off: u32,
+        pub x_off: u32,
+        pub x_ld: u32,
+        pub w_off: u32,
+        pub bias_off: u32,
+        pub out_off: u32,
+        pub out_ld: u32,
+    }
+}
 /// The widest kernel the shader keeps in registers.
 pub const MAX_KERNEL: usize = 8;
 /// Steps per thread.
@@ -71,17 +86,17 @@ impl CausalConv1d {
         }
         let len = LenBuffer::new(gpu, OP, len, l_max)?;
         let pipeline = gpu.pipeline(&SHADER, "main", &[("K", k as f64), ("TB", TB as f64), ("ACT", act.code())])?;
-        let params = [
-            l_max as u32,
-            d as u32,
-            len.tensor.offset() as u32,
-            x.start() as u32,
-            x.stride as u32,
-            weight.offset() as u32,
-            bias.offset() as u32,
-            out.start() as u32,
-            out.stride as u32,
-        ];
+        let params = Params {
+            l_max: l_max as u32,
+            d: d as u32,
+            len_off: len.tensor.offset() as u32,
+            x_off: x.start() as u32,
+            x_ld: x.stride as u32,
+            w_off: weight.offset() as u32,
+            bias_off: bias.offset() as u32,
+            out_off: out.start() as u32,
+            out_ld: out.stride as u32,
+        };
         let grid = gpu.grid((l_max.div_ceil(TB) * d.div_ceil(WG)) as u64)?;
         let kernel = gpu.kernel(
             format!("{OP} L{l_max}xD{d}xk{k}.{act:?}"),

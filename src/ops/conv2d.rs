@@ -11,7 +11,7 @@ use super::matmul::{
 };
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 use crate::reference::{conv2d as reference, Rng, Tol};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv2d", "../../shaders/conv2d.wgsl");
@@ -24,6 +24,31 @@ pub const ROW3_SHADER: Shader = Shader {
     name: "conv2d_row3",
     parts: &[ACTIVATION, EPILOGUE, PACKED, include_str!("../../shaders/conv2d_row3.wgsl")],
 };
+
+shader_params! {
+    /// The uniform of `conv2d.wgsl`, `conv2d_direct.wgsl` and `conv2d_row3.wgsl`: sizes, kernel, stride,
+    /// padding, dilation, groups and the offsets of x, out and the residual.
+    pub struct Params {
+        pub cin: u32,
+        pub h: u32,
+        pub w: u32,
+        pub cout: u32,
+        pub ho: u32,
+        pub wo: u32,
+        pub kh: u32,
+        pub kw: u32,
+        pub sh: u32,
+        pub sw: u32,
+        pub ph: u32,
+        pub pw: u32,
+        pub dh: u32,
+        pub dw: u32,
+        pub groups: u32,
+        pub x_off: u32,
+        pub out_off: u32,
+        pub res_off: u32,
+    }
+}
 
 /// Groups with fewer output channels than this use the direct kernel, when they are grouped
 /// (depthwise) or their dot products are this short (the 1x1 image normalisation, 3 terms). Others take
@@ -246,29 +271,26 @@ impl Conv2d {
         }
         let mut epi = epi.clone();
         epi.bias = self.bias.clone();
-        let params = [
-            d.cin,
-            h,
-            w,
-            d.cout,
-            ho,
-            wo,
-            d.kernel[0],
-            d.kernel[1],
-            d.stride[0],
-            d.stride[1],
-            d.padding[0],
-            d.padding[1],
-            d.dilation[0],
-            d.dilation[1],
-            d.groups,
-            x.offset(),
-            out.offset(),
-            epi.res_offset(),
-        ]
-        .into_iter()
-        .map(|v| idx(OP, v))
-        .collect::<Result<Vec<u32>>>()?;
+        let params = Params {
+            cin: idx(OP, d.cin)?,
+            h: idx(OP, h)?,
+            w: idx(OP, w)?,
+            cout: idx(OP, d.cout)?,
+            ho: idx(OP, ho)?,
+            wo: idx(OP, wo)?,
+            kh: idx(OP, d.kernel[0])?,
+            kw: idx(OP, d.kernel[1])?,
+            sh: idx(OP, d.stride[0])?,
+            sw: idx(OP, d.stride[1])?,
+            ph: idx(OP, d.padding[0])?,
+            pw: idx(OP, d.padding[1])?,
+            dh: idx(OP, d.dilation[0])?,
+            dw: idx(OP, d.dilation[1])?,
+            groups: idx(OP, d.groups)?,
+            x_off: idx(OP, x.offset())?,
+            out_off: idx(OP, out.offset())?,
+            res_off: idx(OP, epi.res_offset())?,
+        };
         // The two single-pass shaders (the portable direct convolution, the row-of-3-taps one) launch alike.
         let wt_f16 = ("WT_F16", WeightStorage::of(OP, &self.weight)?.constant());
         let single_pass = |label: String, shader: &Shader, workgroups: usize| -> Result<Kernel> {

@@ -6,10 +6,24 @@ use super::matmul::{
 };
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
+use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Tensor};
 use crate::reference::{conv_transpose2d as reference, Rng};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv_transpose2d", "../../shaders/conv_transpose2d.wgsl");
+
+shader_params! {
+    /// `conv_transpose2d.wgsl`'s uniform: sizes, the stride (= kernel) and the offsets of x, out and the residual.
+    pub struct Params {
+        pub cin: u32,
+        pub h: u32,
+        pub w: u32,
+        pub cout: u32,
+        pub s: u32,
+        pub x_off: u32,
+        pub out_off: u32,
+        pub res_off: u32,
+    }
+}
 
 /// A `ConvTranspose2d(cin, cout, kernel_size=s, stride=s)` with its weight on the GPU.
 pub struct ConvTranspose2d {
@@ -96,10 +110,16 @@ impl ConvTranspose2d {
         }
         let mut epi = epi.clone();
         epi.bias = self.bias.clone();
-        let params = [self.cin, h, w, self.cout, s, x.offset(), out.offset(), epi.res_offset()]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
+        let params = Params {
+            cin: idx(OP, self.cin)?,
+            h: idx(OP, h)?,
+            w: idx(OP, w)?,
+            cout: idx(OP, self.cout)?,
+            s: idx(OP, s)?,
+            x_off: idx(OP, x.offset())?,
+            out_off: idx(OP, out.offset())?,
+            res_off: idx(OP, epi.res_offset())?,
+        };
         MatmulLaunch {
             op: OP,
             shaders: &SHADERS,

@@ -5,12 +5,26 @@
 
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Element, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Element, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{copy as reference, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "copy", parts: &[include_str!("../../shaders/copy.wgsl")] };
 
 const OP: &str = "copy";
+
+shader_params! {
+    /// `copy.wgsl`'s uniform: `n` words as rows of `len`, each side's offset and row stride, and the fill
+    /// value's bits.
+    pub struct Params {
+        pub n: u32,
+        pub len: u32,
+        pub src_off: u32,
+        pub src_stride: u32,
+        pub dst_off: u32,
+        pub dst_stride: u32,
+        pub value: u32,
+    }
+}
 
 fn check_words(ts: &[&Tensor]) -> Result<()> {
     for t in ts {
@@ -79,15 +93,15 @@ fn launch(
         return shape_err(OP, "source and destination must be different buffers");
     }
     let n = rows * len;
-    let params = [
-        n as u32,
-        len as u32,
-        src.offset() as u32,
-        src_stride as u32,
-        (dst.offset() + dst_start) as u32,
-        dst_stride as u32,
-        0,
-    ];
+    let params = Params {
+        n: n as u32,
+        len: len as u32,
+        src_off: src.offset() as u32,
+        src_stride: src_stride as u32,
+        dst_off: (dst.offset() + dst_start) as u32,
+        dst_stride: dst_stride as u32,
+        value: 0,
+    };
     let pipeline = gpu.pipeline(&SHADER, "copy_rows", &[])?;
     gpu.kernel(format!("{OP}[{rows}x{len}]"), pipeline, &params, &[dst, src], gpu.grid(n.div_ceil(256) as u64)?)
 }
@@ -106,7 +120,16 @@ pub fn transpose(gpu: &Gpu, src: &Tensor, dst: &Tensor, rows: usize, cols: usize
     if src.buffer() == dst.buffer() {
         return shape_err(OP, "source and destination must be different buffers");
     }
-    let params = [rows as u32, cols as u32, src.offset() as u32, cols as u32, dst.offset() as u32, rows as u32, 0];
+    // The transpose reads n as the rows and len as the columns.
+    let params = Params {
+        n: rows as u32,
+        len: cols as u32,
+        src_off: src.offset() as u32,
+        src_stride: cols as u32,
+        dst_off: dst.offset() as u32,
+        dst_stride: rows as u32,
+        value: 0,
+    };
     let tiles = rows.div_ceil(16) * cols.div_ceil(16);
     let pipeline = gpu.pipeline(&SHADER, "transpose", &[])?;
     gpu.kernel(format!("transpose[{rows}x{cols}]"), pipeline, &params, &[dst, src], gpu.grid(tiles as u64)?)
@@ -120,7 +143,7 @@ pub fn fill<T: Element>(gpu: &Gpu, dst: &Tensor, value: T) -> Result<Kernel> {
     check_nonempty("fill", &[dst])?;
     let bits: u32 = bytemuck::cast_slice::<T, u32>(std::slice::from_ref(&value))[0];
     let n = dst.numel();
-    let params = [n as u32, 0, 0, 0, dst.offset() as u32, 0, bits];
+    let params = Params { n: n as u32, dst_off: dst.offset() as u32, value: bits, ..bytemuck::Zeroable::zeroed() };
     let pipeline = gpu.pipeline(&SHADER, "fill", &[])?;
     gpu.kernel("fill", pipeline, &params, &[dst], gpu.grid(n.div_ceil(256) as u64)?)
 }

@@ -18,7 +18,7 @@
 
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{dcnv3 as reference, Rng, Tol};
 
 const SRC: &str = include_str!("../../shaders/dcnv3.wgsl");
@@ -29,6 +29,31 @@ pub const SHADER_VEC4: Shader = Shader { name: "dcnv3_vec4", parts: &["alias T =
 
 /// The shader's bound on elements per thread (its accumulators `acc0..acc3`).
 const MAX_ELEMS_PER_THREAD: usize = 4;
+
+shader_params! {
+    /// `dcnv3.wgsl`'s uniform (offsets and the channel sizes in units of `T`).
+    pub struct Params {
+        pub h_in: u32,
+        pub w_in: u32,
+        pub h_out: u32,
+        pub w_out: u32,
+        pub groups: u32,
+        pub group_elems: u32,
+        pub chunks: u32,
+        pub k: u32,
+        pub stride: u32,
+        pub pad: u32,
+        pub dilation: u32,
+        pub offset_scale: f32,
+        pub v_off: u32,
+        pub off_off: u32,
+        pub mask_off: u32,
+        pub out_off: u32,
+        pub off_stride: u32,
+        pub mask_stride: u32,
+        pub n: u32,
+    }
+}
 
 /// Shape parameters of a DCNv3 layer (square kernel, as InternImage builds it).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -174,27 +199,27 @@ fn launch(
     let pipeline =
         gpu.pipeline(shader, "main", &[("EPT", ept as f64), ("SOFTMAX", if cfg.softmax_mask { 1.0 } else { 0.0 })])?;
     let u = |x: usize| x as u32;
-    let params = [
-        u(h),
-        u(w),
-        u(ho),
-        u(wo),
-        u(cfg.groups),
-        u(group_elems),
-        u(chunks),
-        u(cfg.kernel),
-        u(cfg.stride),
-        u(cfg.pad),
-        u(cfg.dilation),
-        cfg.offset_scale.to_bits(),
-        u(v.offset() / lanes),
-        u(off_off),
-        u(mask_off),
-        u(out.offset() / lanes),
-        u(off_stride),
-        u(mask_stride),
-        n as u32,
-    ];
+    let params = Params {
+        h_in: u(h),
+        w_in: u(w),
+        h_out: u(ho),
+        w_out: u(wo),
+        groups: u(cfg.groups),
+        group_elems: u(group_elems),
+        chunks: u(chunks),
+        k: u(cfg.kernel),
+        stride: u(cfg.stride),
+        pad: u(cfg.pad),
+        dilation: u(cfg.dilation),
+        offset_scale: cfg.offset_scale,
+        v_off: u(v.offset() / lanes),
+        off_off: u(off_off),
+        mask_off: u(mask_off),
+        out_off: u(out.offset() / lanes),
+        off_stride: u(off_stride),
+        mask_stride: u(mask_stride),
+        n: n as u32,
+    };
     let label = format!("{OP}.k{}g{}cg{cg}x{lanes}e{ept}", cfg.kernel, cfg.groups);
     // Per output value and sampling point: 4 bilinear taps weighted and summed, times the mask
     // (5 multiply-adds).

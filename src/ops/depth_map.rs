@@ -5,7 +5,7 @@ use super::matmul::idx;
 use super::{check_f32, run_check, Check};
 use crate::calib::{inverse_affine, CameraCalib};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{depth_map as reference, rig::random_rig, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "depth_map", parts: &[include_str!("../../shaders/depth_map.wgsl")] };
@@ -13,6 +13,26 @@ pub const SHADER: Shader = Shader { name: "depth_map", parts: &[include_str!("..
 /// Cameras the params block of the shader holds.
 pub const MAX_CAMERAS: usize = 16;
 const CAM_WORDS: usize = 24;
+
+shader_params! {
+    /// `depth_map.wgsl`'s uniform: points, cameras, image size, the kept depth range and each camera's
+    /// `CAM_WORDS` floats (room for `MAX_CAMERAS`).
+    pub struct Params {
+        pub n: u32,
+        pub stride: u32,
+        pub points_off: u32,
+        pub out_off: u32,
+        pub ncam: u32,
+        pub h: u32,
+        pub w: u32,
+        pub d0: f32,
+        pub d1: f32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+        pub _pad2: u32,
+        pub cam: [[f32; 4]; 96],
+    }
+}
 
 /// The depth-map projection of a camera rig, prepared once per calibration: the per-camera
 /// `K * inverse(sensor2ego)` (3x4) and the image augmentation, products in float64 rounded to float32.
@@ -101,16 +121,22 @@ impl DepthMap {
             }
         }
         let [h, w] = self.input_hw;
-        let mut params = [n, stride, points.offset(), out.offset(), self.ncam, h, w]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
         idx(OP, n * stride + points.offset())?;
         idx(OP, self.ncam * h * w + out.offset())?;
-        params.extend([self.depth[0].to_bits(), self.depth[1].to_bits(), 0, 0, 0]);
-        params.extend(&self.cam_words);
-        // The uniform block always holds MAX_CAMERAS cameras.
-        params.resize(12 + MAX_CAMERAS * CAM_WORDS, 0);
+        let mut params = Params {
+            n: idx(OP, n)?,
+            stride: idx(OP, stride)?,
+            points_off: idx(OP, points.offset())?,
+            out_off: idx(OP, out.offset())?,
+            ncam: idx(OP, self.ncam)?,
+            h: idx(OP, h)?,
+            w: idx(OP, w)?,
+            d0: self.depth[0],
+            d1: self.depth[1],
+            ..bytemuck::Zeroable::zeroed()
+        };
+        bytemuck::cast_slice_mut::<[f32; 4], u32>(&mut params.cam)[..self.cam_words.len()]
+            .copy_from_slice(&self.cam_words);
         let has_count = count.is_some() as u32 as f64;
         let label = format!("depth_map {}x{h}x{w}", self.ncam);
         let clear = gpu.kernel(

@@ -6,12 +6,18 @@
 
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{depth_noise as reference, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "depth_noise", parts: &[include_str!("../../shaders/depth_noise.wgsl")] };
 const OP: &str = "depth_noise";
 const WG: u64 = 64;
+
+shader_params! {
+    /// `depth_noise.wgsl`'s uniform: pixels (cameras x plane), depth bins, the plane, prob's offset, the
+    /// [`DepthNoiseMode`] and the corruption threshold on the hashed pixel.
+    pub struct Params { pub pixels: u32, pub depth: u32, pub plane: u32, pub off: u32, pub mode: u32, pub threshold: u32 }
+}
 
 /// What a corrupted pixel's distribution becomes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -50,7 +56,14 @@ pub fn depth_noise(gpu: &Gpu, prob: &Tensor, seed: &Tensor, mode: DepthNoiseMode
     if prob.numel() > u32::MAX as usize {
         return shape_err(OP, format!("{} values exceed 32-bit indexing", prob.numel()));
     }
-    let params = [pixels as u32, d as u32, plane as u32, prob.offset() as u32, mode as u32, threshold(fraction)?];
+    let params = Params {
+        pixels: pixels as u32,
+        depth: d as u32,
+        plane: plane as u32,
+        off: prob.offset() as u32,
+        mode: mode as u32,
+        threshold: threshold(fraction)?,
+    };
     let pipeline = gpu.pipeline(&SHADER, "main", &[])?;
     gpu.kernel(format!("{OP}.{mode:?}"), pipeline, &params, &[seed, prob], gpu.grid((pixels as u64).div_ceil(WG))?)
 }

@@ -3,11 +3,16 @@
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::DType;
-use crate::gpu::{Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 use crate::reference::{elementwise as reference, Rng, Tol};
 
 pub const SHADER: Shader =
     Shader { name: "elementwise", parts: &[ACTIVATION, include_str!("../../shaders/elementwise.wgsl")] };
+
+shader_params! {
+    /// `elementwise.wgsl`'s uniform: `n` elements, the offsets, and b's broadcast (`b[(i / b_inner) % b_len]`).
+    pub struct Params { pub n: u32, pub a_off: u32, pub b_off: u32, pub out_off: u32, pub b_inner: u32, pub b_len: u32 }
+}
 
 /// Activation codes shared by every shader with an activation epilogue (`shaders/activation.wgsl`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -76,8 +81,14 @@ fn launch(gpu: &Gpu, op: BinaryOp, act: Act, a: &Tensor, b: &Tensor, b_inner: us
         );
     }
     let pipeline = gpu.pipeline(&SHADER, "main", &[("OP", op as u32 as f64), ("ACT", act.code())])?;
-    let params =
-        [n as u32, a.offset() as u32, b.offset() as u32, out.offset() as u32, b_inner as u32, b.numel() as u32];
+    let params = Params {
+        n: n as u32,
+        a_off: a.offset() as u32,
+        b_off: b.offset() as u32,
+        out_off: out.offset() as u32,
+        b_inner: b_inner as u32,
+        b_len: b.numel() as u32,
+    };
     gpu.kernel(format!("{OP}.{op:?}.{act:?}"), pipeline, &params, &[a, b, out], gpu.grid(n.div_ceil(256) as u64)?)
 }
 

@@ -3,10 +3,31 @@
 use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage};
 use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
+use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Tensor};
 use crate::reference::{gemm as reference, Rng, Tol};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("gemm", "../../shaders/gemm.wgsl");
+
+shader_params! {
+    /// `gemm.wgsl`'s uniform: `groups` products of `m x k` by `k x n`, each operand's offset and strides
+    /// (per group, row, column), and the offsets of out and the residual.
+    pub struct Params {
+        pub m: u32,
+        pub n: u32,
+        pub k: u32,
+        pub groups: u32,
+        pub a_off: u32,
+        pub a_sg: u32,
+        pub a_sm: u32,
+        pub a_sk: u32,
+        pub b_off: u32,
+        pub b_sg: u32,
+        pub b_sk: u32,
+        pub b_sn: u32,
+        pub out_off: u32,
+        pub res_off: u32,
+    }
+}
 
 /// Which axis of the output the epilogue's per-channel vectors follow.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,11 +88,22 @@ pub fn gemm(gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, desc: &GemmDesc, ep
     let (b_sk, b_sn) = if desc.trans_b { (1, k) } else { (n, 1) };
     // A b without a group dimension is shared by every group (e.g. one weight for a batch).
     let b_sg = if gb == 1 { 0 } else { k * n };
-    let params =
-        [m, n, k, gc, a.offset(), m * k, a_sm, a_sk, b.offset(), b_sg, b_sk, b_sn, out.offset(), epi.res_offset()]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
+    let params = Params {
+        m: idx(OP, m)?,
+        n: idx(OP, n)?,
+        k: idx(OP, k)?,
+        groups: idx(OP, gc)?,
+        a_off: idx(OP, a.offset())?,
+        a_sg: idx(OP, m * k)?,
+        a_sm: idx(OP, a_sm)?,
+        a_sk: idx(OP, a_sk)?,
+        b_off: idx(OP, b.offset())?,
+        b_sg: idx(OP, b_sg)?,
+        b_sk: idx(OP, b_sk)?,
+        b_sn: idx(OP, b_sn)?,
+        out_off: idx(OP, out.offset())?,
+        res_off: idx(OP, epi.res_offset())?,
+    };
     let a_vec4 = a_sk == 1 && [a.offset(), a_sm, m * k].iter().all(|v| v % 4 == 0);
     let b_vec4 = b_sn == 1 && [b.offset(), b_sk, b_sg, n].iter().all(|v| v % 4 == 0);
     let channels = if desc.channels == ChannelAxis::Rows { m } else { n };

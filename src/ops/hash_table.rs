@@ -15,10 +15,23 @@
 use super::scan::{check_distinct, check_len, check_u32, CountSource};
 use super::{run_check_u32, Check, Count, Passes};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{hash_table as reference, Rng};
 
 pub const SHADER: Shader = Shader { name: "hash_table", parts: &[include_str!("../../shaders/hash_table.wgsl")] };
+
+shader_params! {
+    /// `hash_table.wgsl`'s uniform: the count's offset and clamp, the slot mask (capacity - 1) and the offsets.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub mask: u32,
+        pub keys_off: u32,
+        pub vals_off: u32,
+        pub out_off: u32,
+        pub status_off: u32,
+    }
+}
 
 /// The free-slot marker, the value of absent keys, and the one key that cannot be stored.
 pub const EMPTY: u32 = u32::MAX;
@@ -66,22 +79,26 @@ impl HashTable {
         &self.status
     }
 
-    fn params(&self, count: &CountSource, cap: usize, keys_off: usize, vals_off: usize, out_off: usize) -> [u32; 7] {
-        [
-            count.tensor.offset() as u32,
-            cap as u32,
-            (self.capacity - 1) as u32,
-            keys_off as u32,
-            vals_off as u32,
-            out_off as u32,
-            self.status.offset() as u32,
-        ]
+    fn params(&self, count: &CountSource, cap: usize, keys_off: usize, vals_off: usize, out_off: usize) -> Params {
+        Params {
+            count_off: count.tensor.offset() as u32,
+            cap: cap as u32,
+            mask: (self.capacity - 1) as u32,
+            keys_off: keys_off as u32,
+            vals_off: vals_off as u32,
+            out_off: out_off as u32,
+            status_off: self.status.offset() as u32,
+        }
     }
 
     /// Empties every slot and zeroes the status.
     pub fn clear(&self, gpu: &Gpu) -> Result<Kernel> {
         let pl = gpu.pipeline(&SHADER, "clear", &[])?;
-        let p = [0, 0, (self.capacity - 1) as u32, 0, 0, 0, self.status.offset() as u32];
+        let p = Params {
+            mask: (self.capacity - 1) as u32,
+            status_off: self.status.offset() as u32,
+            ..bytemuck::Zeroable::zeroed()
+        };
         let grid = gpu.grid(self.capacity.div_ceil(256) as u64)?;
         gpu.kernel("hash_table.clear", pl, &p, &[&self.keys, &self.values, &self.status], grid)
     }

@@ -13,10 +13,15 @@
 use super::matmul::idx;
 use super::{run_check_u32, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{hilbert as reference, Rng};
 
 pub const SHADER: Shader = Shader { name: "hilbert", parts: &[include_str!("../../shaders/hilbert.wgsl")] };
+
+shader_params! {
+    /// `hilbert.wgsl`'s uniform: `n` coordinate rows, the offsets and the curve's rank (bits per axis).
+    pub struct Params { pub n: u32, pub coords_off: u32, pub keys_off: u32, pub rank: u32 }
+}
 
 /// Largest supported rank: 2 * 16 bits fill a u32 key.
 pub const MAX_RANK: u32 = 16;
@@ -51,7 +56,8 @@ pub fn hilbert(gpu: &Gpu, coords: &Tensor, rank: u32, count: usize, keys: &Tenso
         return shape_err(OP, format!("rank {rank} is above {MAX_RANK} (the key is a u32)"));
     }
     idx(OP, coords.offset() + 4 * rows)?;
-    let params = [idx(OP, count)?, idx(OP, coords.offset())?, idx(OP, keys.offset())?, rank];
+    let params =
+        Params { n: idx(OP, count)?, coords_off: idx(OP, coords.offset())?, keys_off: idx(OP, keys.offset())?, rank };
     let pipeline = gpu.pipeline(&SHADER, "main", &[])?;
     gpu.kernel(format!("{OP}.r{rank}"), pipeline, &params, &[coords, keys], gpu.grid(count.div_ceil(256) as u64)?)
 }

@@ -14,12 +14,26 @@ use super::{check_f32, run_check, Check};
 use crate::calib::Mat3;
 use crate::error::{shape_err, Error, Result};
 use crate::frame::RgbImage;
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{image_warp as reference, Rng};
 
 pub const SHADER: Shader = Shader { name: "image_warp", parts: &[include_str!("../../shaders/image_warp.wgsl")] };
 
 const OP: &str = "image_warp";
+
+shader_params! {
+    /// `image_warp.wgsl`'s uniform: cameras, the source and network-input sizes and out's offset.
+    pub struct Params {
+        pub ncam: u32,
+        pub hs: u32,
+        pub ws: u32,
+        pub hin: u32,
+        pub win: u32,
+        pub out_off: u32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+    }
+}
 /// OpenCV stores the integer source pixel as a 16-bit short; images up to this size never reach that clamp.
 const MAX_SIDE: usize = 32767;
 
@@ -164,10 +178,16 @@ impl ImageWarp {
         let [hs, ws] = self.src_hw;
         let [hin, win] = self.out_hw;
         idx(OP, out.offset() + out.numel())?;
-        let params = [self.ncam, hs, ws, hin, win, out.offset(), 0, 0]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
+        let params = Params {
+            ncam: idx(OP, self.ncam)?,
+            hs: idx(OP, hs)?,
+            ws: idx(OP, ws)?,
+            hin: idx(OP, hin)?,
+            win: idx(OP, win)?,
+            out_off: idx(OP, out.offset())?,
+            _pad0: 0,
+            _pad1: 0,
+        };
         gpu.kernel(
             format!("image_warp {}x{ws}x{hs} -> {win}x{hin}", self.ncam),
             gpu.pipeline(&SHADER, "main", &[])?,

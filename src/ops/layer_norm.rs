@@ -4,7 +4,7 @@ use super::elementwise::Act;
 use super::rows::{check_norm_output, RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 use crate::reference::{layer_norm as reference, Rng, Tol};
 
 const SRC: &str = include_str!("../../shaders/layer_norm.wgsl");
@@ -14,6 +14,20 @@ pub const SHADER: Shader = Shader { name: "layer_norm", parts: &[ACTIVATION, RED
 pub const SHADER_PORTABLE: Shader = Shader { name: "layer_norm.portable", parts: &[ACTIVATION, REDUCE_WORKGROUP, SRC] };
 
 const OP: &str = "layer_norm";
+
+shader_params! {
+    /// `layer_norm.wgsl`'s uniform: rows of `c` channels, the offsets, eps and rows per team.
+    pub struct Params {
+        pub rows: u32,
+        pub c: u32,
+        pub x_off: u32,
+        pub out_off: u32,
+        pub w_off: u32,
+        pub b_off: u32,
+        pub eps: f32,
+        pub iters: u32,
+    }
+}
 
 /// `out = act(LayerNorm(x) * weight + bias)` over the last dimension `C` of `x` (channels-last
 /// `[rows, C]`, any leading shape); `weight` and `bias` hold `C` values, `out` as many as `x`.
@@ -48,16 +62,16 @@ pub fn layer_norm(
     let mut constants = plan.constants();
     constants.push(("ACT", act.code()));
     let pipeline = gpu.pipeline(plan.shader(&SHADER, &SHADER_PORTABLE), "main", &constants)?;
-    let params = [
-        rows as u32,
-        c as u32,
-        x.offset() as u32,
-        out.offset() as u32,
-        weight.offset() as u32,
-        bias.offset() as u32,
-        eps.to_bits(),
-        iters as u32,
-    ];
+    let params = Params {
+        rows: rows as u32,
+        c: c as u32,
+        x_off: x.offset() as u32,
+        out_off: out.offset() as u32,
+        w_off: weight.offset() as u32,
+        b_off: bias.offset() as u32,
+        eps,
+        iters: iters as u32,
+    };
     let label = format!("{OP}.{act:?}[team {} x {}, {iters} rows]", plan.team, plan.per);
     gpu.kernel(label, pipeline, &params, &[x, weight, bias, out], plan.grid_iters(gpu, rows, iters)?)
 }

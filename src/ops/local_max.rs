@@ -3,13 +3,28 @@
 use super::matmul::idx;
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{local_max as reference, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "local_max", parts: &[include_str!("../../shaders/local_max.wgsl")] };
 
 /// Classes the skip mask covers.
 pub const MAX_CLASSES: usize = 256;
+
+shader_params! {
+    /// `local_max.wgsl`'s uniform: the heatmap's size and offsets and the skip mask (one bit per class, 256).
+    pub struct Params {
+        pub classes: u32,
+        pub ny: u32,
+        pub nx: u32,
+        pub in_off: u32,
+        pub out_off: u32,
+        pub _p0: u32,
+        pub _p1: u32,
+        pub _p2: u32,
+        pub skip: [[u32; 4]; 2],
+    }
+}
 
 /// `out = heat * (heat == max3x3(heat))` over `heat [classes, Y, X]`, the 3x3 max defined on interior
 /// cells only (border cells become 0); classes listed in `skip` (`head.nms_skip_classes`) pass unchanged.
@@ -28,18 +43,20 @@ pub fn local_max(gpu: &Gpu, heat: &Tensor, skip: &[usize], out: &Tensor) -> Resu
     if classes > MAX_CLASSES {
         return shape_err(OP, format!("{classes} classes (at most {MAX_CLASSES})"));
     }
-    let mut mask = [0u32; MAX_CLASSES / 32];
+    let mut params = Params {
+        classes: idx(OP, classes)?,
+        ny: idx(OP, ny)?,
+        nx: idx(OP, nx)?,
+        in_off: idx(OP, heat.offset())?,
+        out_off: idx(OP, out.offset())?,
+        ..bytemuck::Zeroable::zeroed()
+    };
     for &k in skip {
         if k >= classes {
             return shape_err(OP, format!("skip class {k} of {classes} classes"));
         }
-        mask[k / 32] |= 1 << (k % 32);
+        params.skip[k / 128][(k / 32) % 4] |= 1 << (k % 32);
     }
-    let mut params = [classes, ny, nx, heat.offset(), out.offset(), 0, 0, 0]
-        .into_iter()
-        .map(|v| idx(OP, v))
-        .collect::<Result<Vec<u32>>>()?;
-    params.extend(mask);
     let n = classes * ny * nx;
     idx(OP, heat.offset() + n)?;
     idx(OP, out.offset() + n)?;

@@ -7,7 +7,7 @@
 
 use super::elementwise::Act;
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{DType, Gpu, Kernel, Shader, ShaderParams, Tensor};
 
 pub const EPILOGUE: &str = include_str!("../../shaders/matmul_epilogue.wgsl");
 pub const COMMON: &str = include_str!("../../shaders/matmul_common.wgsl");
@@ -291,7 +291,7 @@ impl Epilogue {
 }
 
 /// The shape of one matrix product launch: `groups` products of `m x k` by `k x n`.
-pub(crate) struct MatmulLaunch<'a> {
+pub(crate) struct MatmulLaunch<'a, P: ShaderParams> {
     pub op: &'static str,
     pub shaders: &'a MatmulShaders,
     pub core: MatmulCore,
@@ -301,10 +301,10 @@ pub(crate) struct MatmulLaunch<'a> {
     /// Output channels (length of the bias / post vectors).
     pub channels: usize,
     pub constants: Vec<(&'static str, f64)>,
-    pub params: Vec<u32>,
+    pub params: P,
 }
 
-impl MatmulLaunch<'_> {
+impl<P: ShaderParams> MatmulLaunch<'_, P> {
     /// Prepares the kernel with bindings a, b, out, bias, residual, post scale, post shift.
     pub fn kernel(self, gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
         let constants = self.constants;
@@ -323,13 +323,13 @@ impl MatmulLaunch<'_> {
 /// Prepares a kernel of a shader that ends in `matmul_epilogue.wgsl`: bindings a, b, out, bias,
 /// residual, post scale, post shift (absent ones bound to a dummy), the epilogue's constants added.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn epilogue_kernel(
+pub(crate) fn epilogue_kernel<P: ShaderParams>(
     gpu: &Gpu,
     op: &'static str,
     label: String,
     shader: &Shader,
     constants: Vec<(&'static str, f64)>,
-    params: &[u32],
+    params: &P,
     [a, b, out]: [&Tensor; 3],
     epi: &Epilogue,
     channels: usize,
@@ -340,13 +340,13 @@ pub(crate) fn epilogue_kernel(
 
 /// [`epilogue_kernel`] with `extra` tensors bound after the epilogue's, from binding 8 on.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn epilogue_kernel_with(
+pub(crate) fn epilogue_kernel_with<P: ShaderParams>(
     gpu: &Gpu,
     op: &'static str,
     label: String,
     shader: &Shader,
     mut constants: Vec<(&'static str, f64)>,
-    params: &[u32],
+    params: &P,
     [a, b, out]: [&Tensor; 3],
     epi: &Epilogue,
     channels: usize,

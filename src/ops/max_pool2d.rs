@@ -2,12 +2,31 @@
 
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{max_pool2d as reference, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "max_pool2d", parts: &[include_str!("../../shaders/max_pool2d.wgsl")] };
 
 const OP: &str = "max_pool2d";
+
+shader_params! {
+    /// `max_pool2d.wgsl`'s uniform: `n` outputs, the sizes, the window and the offsets.
+    pub struct Params {
+        pub n: u32,
+        pub h: u32,
+        pub w: u32,
+        pub ho: u32,
+        pub wo: u32,
+        pub kh: u32,
+        pub kw: u32,
+        pub sh: u32,
+        pub sw: u32,
+        pub ph: u32,
+        pub pw: u32,
+        pub x_off: u32,
+        pub out_off: u32,
+    }
+}
 
 /// Pooling window, stride and zero-based padding, each `[along H, along W]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -68,7 +87,22 @@ pub fn max_pool2d(gpu: &Gpu, x: &Tensor, pool: Pool2d, out: &Tensor) -> Result<K
     let [kh, kw] = pool.kernel;
     let [sh, sw] = pool.stride;
     let [ph, pw] = pool.padding;
-    let params = [n, h, w, ho, wo, kh, kw, sh, sw, ph, pw, x.offset(), out.offset()].map(|v| v as u32);
+    let u = |v: usize| v as u32;
+    let params = Params {
+        n: u(n),
+        h: u(h),
+        w: u(w),
+        ho: u(ho),
+        wo: u(wo),
+        kh: u(kh),
+        kw: u(kw),
+        sh: u(sh),
+        sw: u(sw),
+        ph: u(ph),
+        pw: u(pw),
+        x_off: u(x.offset()),
+        out_off: u(out.offset()),
+    };
     gpu.kernel(format!("{OP}.{kh}x{kw}/{sh}"), pipeline, &params, &[x, out], gpu.grid(n.div_ceil(256) as u64)?)
 }
 

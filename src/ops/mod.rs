@@ -42,7 +42,7 @@ mod rows;
 pub use scan::{Count, Passes};
 
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{DType, Gpu, Kernel, ParamsLayout, Shader, ShaderParams, Tensor};
 use crate::reference::{compare, Tol};
 
 /// Every shader the crate compiles (validated with naga in the tests).
@@ -96,6 +96,65 @@ pub fn shaders() -> Vec<Shader> {
     v.push(bev_scatter::SHADER);
     v.push(svdb_dilate::SHADER);
     v.push(top_k::SHADER);
+    v
+}
+
+/// Every registered shader with the Rust struct of each of its uniforms (`tests/shader_params.rs` compares
+/// them field by field with the WGSL structs of the same name).
+pub fn shader_params() -> Vec<(Shader, Vec<ParamsLayout>)> {
+    let one = |s: Shader, p: ParamsLayout| (s, vec![p]);
+    let mut v = vec![
+        one(box_decode::SHADER, box_decode::Params::LAYOUT),
+        one(depth_noise::SHADER, depth_noise::Params::LAYOUT),
+        one(copy::SHADER, copy::Params::LAYOUT),
+        one(conv2d::DIRECT_SHADER, conv2d::Params::LAYOUT),
+        one(conv2d::ROW3_SHADER, conv2d::Params::LAYOUT),
+        one(causal_conv1d::SHADER, causal_conv1d::Params::LAYOUT),
+        one(dcnv3::SHADER, dcnv3::Params::LAYOUT),
+        one(dcnv3::SHADER_VEC4, dcnv3::Params::LAYOUT),
+        one(elementwise::SHADER, elementwise::Params::LAYOUT),
+        one(hash_table::SHADER, hash_table::Params::LAYOUT),
+        one(layer_norm::SHADER, layer_norm::Params::LAYOUT),
+        one(layer_norm::SHADER_PORTABLE, layer_norm::Params::LAYOUT),
+        one(max_pool2d::SHADER, max_pool2d::Params::LAYOUT),
+        one(radix_sort::SHADER, radix_sort::Params::LAYOUT),
+        one(radix_sort::SHADER_PORTABLE, radix_sort::Params::LAYOUT),
+        one(rms_norm::SHADER, rms_norm::Params::LAYOUT),
+        one(rms_norm::SHADER_PORTABLE, rms_norm::Params::LAYOUT),
+        one(selective_scan::SHADER, selective_scan::Params::LAYOUT),
+        one(selective_scan::SHADER_SUBGROUP, selective_scan::Params::LAYOUT),
+        one(softmax::SHADER, softmax::Params::LAYOUT),
+        one(softmax::SHADER_PORTABLE, softmax::Params::LAYOUT),
+        one(upsample_nearest::SHADER, upsample_nearest::Params::LAYOUT),
+        one(hilbert::SHADER, hilbert::Params::LAYOUT),
+        one(svdb_seq::POS_SHADER, svdb_seq::PosParams::LAYOUT),
+        one(svdb_seq::KEYS_SHADER, svdb_seq::KeysParams::LAYOUT),
+        one(permute::SHADER, permute::Params::LAYOUT),
+        one(permute::VEC4_SHADER, permute::Params::LAYOUT),
+        one(bev_pool::SHADER, bev_pool::Params::LAYOUT),
+        one(bev_pool::CONTEXT_SHADER, bev_pool::ContextParams::LAYOUT),
+        one(depth_map::SHADER, depth_map::Params::LAYOUT),
+        one(image_warp::SHADER, image_warp::Params::LAYOUT),
+        one(local_max::SHADER, local_max::Params::LAYOUT),
+        one(point_sample::SHADER, point_sample::Params::LAYOUT),
+        one(sparse_conv::MAP_SHADER, sparse_conv::MapParams::LAYOUT),
+        one(voxelize::SHADER, voxelize::Params::LAYOUT),
+        one(bev_scatter::SHADER, bev_scatter::Params::LAYOUT),
+        one(svdb_dilate::SHADER, svdb_dilate::Params::LAYOUT),
+        one(top_k::SHADER, top_k::Params::LAYOUT),
+    ];
+    // scan.wgsl (and compact, which appends to it) has the scan's uniform and dispatch_args' own.
+    for s in [scan::SHADER, scan::SHADER_PORTABLE, compact::SHADER, compact::SHADER_PORTABLE] {
+        v.push((s, vec![scan::Params::LAYOUT, scan::ArgsParams::LAYOUT]));
+    }
+    for (shaders, p) in [
+        (conv2d::SHADERS, conv2d::Params::LAYOUT),
+        (conv_transpose2d::SHADERS, conv_transpose2d::Params::LAYOUT),
+        (gemm::SHADERS, gemm::Params::LAYOUT),
+        (sparse_conv::SHADERS, sparse_conv::Params::LAYOUT),
+    ] {
+        v.extend(shaders.all().map(|s| one(s, p)));
+    }
     v
 }
 

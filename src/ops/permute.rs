@@ -11,7 +11,7 @@
 use super::matmul::idx;
 use super::{run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{permute as reference, Rng, Tol};
 
 const SOURCE: &str = include_str!("../../shaders/permute.wgsl");
@@ -23,6 +23,11 @@ pub const SHADER: Shader = Shader { name: "permute", parts: &["alias word = u32;
 pub const VEC4_SHADER: Shader = Shader { name: "permute_vec4", parts: &["alias word = vec4<u32>;\n", SOURCE] };
 
 const OP: &str = "permute";
+
+shader_params! {
+    /// `permute.wgsl`'s uniform: `n` rows of `c` words (`word`s: u32 or vec4), the offsets in words.
+    pub struct Params { pub n: u32, pub c: u32, pub src_off: u32, pub out_off: u32, pub perm_off: u32 }
+}
 
 /// Rows and row width of a `[N]` (one column) or `[N, C]` tensor of a 4-byte type.
 fn rows(t: &Tensor, what: &str) -> Result<(usize, usize)> {
@@ -90,13 +95,13 @@ fn launch(
     let vec4 = entry != "invert" && c.is_multiple_of(4) && tensors[..2].iter().all(|t| t.offset().is_multiple_of(4));
     let w = if vec4 { 4 } else { 1 };
     let threads = if entry == "invert" { count } else { count * c / w };
-    let params = [
-        idx(OP, count)?,
-        idx(OP, c / w)?,
-        idx(OP, tensors[0].offset() / w)?,
-        idx(OP, tensors[1].offset() / w)?,
-        idx(OP, perm_off)?,
-    ];
+    let params = Params {
+        n: idx(OP, count)?,
+        c: idx(OP, c / w)?,
+        src_off: idx(OP, tensors[0].offset() / w)?,
+        out_off: idx(OP, tensors[1].offset() / w)?,
+        perm_off: idx(OP, perm_off)?,
+    };
     idx(OP, threads)?;
     let shader = if vec4 { &VEC4_SHADER } else { &SHADER };
     let pipeline = gpu.pipeline(shader, entry, &[("REVERSE", reverse as u32 as f64)])?;

@@ -5,13 +5,33 @@ use super::matmul::idx;
 use super::{check_f32, run_check, Check};
 use crate::calib::{inverse_affine, CameraCalib};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{point_sample as reference, rig::random_rig, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "point_sample", parts: &[include_str!("../../shaders/point_sample.wgsl")] };
 
 /// Cameras the params block of the shader holds.
 pub const MAX_CAMERAS: usize = 16;
+
+shader_params! {
+    /// `point_sample.wgsl`'s uniform: points, cameras, the feature map, the output's strides (per point, per
+    /// channel) and each camera's 32 floats (room for `MAX_CAMERAS`).
+    pub struct Params {
+        pub n: u32,
+        pub ncam: u32,
+        pub channels: u32,
+        pub h: u32,
+        pub w: u32,
+        pub points_off: u32,
+        pub feat_off: u32,
+        pub out_off: u32,
+        pub out_sp: u32,
+        pub out_sc: u32,
+        pub cams_off: u32,
+        pub downsample: f32,
+        pub cam: [[f32; 4]; 128],
+    }
+}
 
 /// The layout of the sampled features.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -94,15 +114,23 @@ impl PointSample {
         for t in [points, features, out, cams] {
             idx(OP, t.offset() + t.numel())?;
         }
-        let mut params =
-            [n, self.ncam, c, h, w, points.offset(), features.offset(), out.offset(), sp, sc, cams.offset()]
-                .into_iter()
-                .map(|v| idx(OP, v))
-                .collect::<Result<Vec<u32>>>()?;
-        params.push(self.downsample.to_bits());
-        params.extend(&self.cam_words);
-        // The uniform block always holds MAX_CAMERAS cameras.
-        params.resize(12 + MAX_CAMERAS * 32, 0);
+        let mut params = Params {
+            n: idx(OP, n)?,
+            ncam: idx(OP, self.ncam)?,
+            channels: idx(OP, c)?,
+            h: idx(OP, h)?,
+            w: idx(OP, w)?,
+            points_off: idx(OP, points.offset())?,
+            feat_off: idx(OP, features.offset())?,
+            out_off: idx(OP, out.offset())?,
+            out_sp: idx(OP, sp)?,
+            out_sc: idx(OP, sc)?,
+            cams_off: idx(OP, cams.offset())?,
+            downsample: self.downsample,
+            cam: [[0.0; 4]; 128],
+        };
+        bytemuck::cast_slice_mut::<[f32; 4], u32>(&mut params.cam)[..self.cam_words.len()]
+            .copy_from_slice(&self.cam_words);
         gpu.kernel(
             format!("point_sample {n} points {}x{c}x{h}x{w}", self.ncam),
             gpu.pipeline(&SHADER, "main", &[])?,

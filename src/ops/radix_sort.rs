@@ -18,12 +18,27 @@ use super::scan::{check_distinct, check_len, check_u32, pipeline, CountSource, J
 use super::scan::{WORKGROUP_SCAN, WORKGROUP_SCAN_SUBGROUP};
 use super::{run_check_u32, Check, Count, Passes};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{radix_sort as reference, Rng};
 
 const RADIX_WGSL: &str = include_str!("../../shaders/radix_sort.wgsl");
 pub const SHADER: Shader = Shader { name: "radix_sort", parts: &[WORKGROUP_SCAN_SUBGROUP, RADIX_WGSL] };
 pub const SHADER_PORTABLE: Shader = Shader { name: "radix_sort.portable", parts: &[WORKGROUP_SCAN, RADIX_WGSL] };
+
+shader_params! {
+    /// `radix_sort.wgsl`'s uniform: the count's offset and clamp, the digit's shift and mask, and the
+    /// source and destination offsets of keys and values.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub shift: u32,
+        pub mask: u32,
+        pub src_off: u32,
+        pub src_val_off: u32,
+        pub dst_off: u32,
+        pub dst_val_off: u32,
+    }
+}
 
 const WG: u32 = 256;
 /// Keys per tile of the 4-bit and the 8-bit kernels.
@@ -139,16 +154,16 @@ impl RadixSort {
             let (tile, radix, hist, scatter) =
                 if wide { (TILE8, 256, "hist8", "scatter8") } else { (TILE4, 16, "hist4", "scatter4") };
             let mask = if bits == 32 { u32::MAX } else { (1u32 << bits) - 1 };
-            let p = [
+            let p = Params {
                 count_off,
                 cap,
                 shift,
                 mask,
-                sk.offset() as u32,
-                sv.offset() as u32,
-                dk.offset() as u32,
-                dv.offset() as u32,
-            ];
+                src_off: sk.offset() as u32,
+                src_val_off: sv.offset() as u32,
+                dst_off: dk.offset() as u32,
+                dst_val_off: dv.offset() as u32,
+            };
             let grid = count.grid(gpu, 1, 1, tile)?;
             let label = format!("radix_sort.{pass}");
             let pl = pipeline(gpu, shaders, WG, hist, &aligned)?;
@@ -172,7 +187,13 @@ impl RadixSort {
             // The result is in the internal buffers: copy keys, then values, back.
             let pl = pipeline(gpu, shaders, WG, "copy", &aligned)?;
             for (name, src, dst) in [("keys", &self.alt_keys, keys), ("values", &self.alt_vals, values)] {
-                let p = [count_off, cap, 0, 0, src.offset() as u32, 0, dst.offset() as u32, 0];
+                let p = Params {
+                    count_off,
+                    cap,
+                    src_off: src.offset() as u32,
+                    dst_off: dst.offset() as u32,
+                    ..bytemuck::Zeroable::zeroed()
+                };
                 let grid = count.grid(gpu, 1, 1, TILE4)?;
                 list.push(gpu.kernel(
                     format!("radix_sort.copy.{name}"),

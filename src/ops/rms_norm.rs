@@ -3,7 +3,7 @@
 use super::rows::{check_norm_output, RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{rms_norm as reference, Rng, Tol};
 
 const SRC: &str = include_str!("../../shaders/rms_norm.wgsl");
@@ -13,6 +13,11 @@ pub const SHADER: Shader = Shader { name: "rms_norm", parts: &[REDUCE_SUBGROUP, 
 pub const SHADER_PORTABLE: Shader = Shader { name: "rms_norm.portable", parts: &[REDUCE_WORKGROUP, SRC] };
 
 const OP: &str = "rms_norm";
+
+shader_params! {
+    /// `rms_norm.wgsl`'s uniform: rows of `c` channels, the offsets, eps and rows per team.
+    pub struct Params { pub rows: u32, pub c: u32, pub x_off: u32, pub out_off: u32, pub w_off: u32, pub eps: f32, pub iters: u32 }
+}
 
 /// `out = x * rsqrt(mean(x^2) + eps) * weight` over the last dimension `C` of `x` (channels-last
 /// `[rows, C]`, any leading shape); `weight` holds `C` values, `out` as many as `x`. Tensors must not alias.
@@ -31,15 +36,15 @@ pub fn rms_norm(gpu: &Gpu, x: &Tensor, weight: &Tensor, eps: f32, out: &Tensor) 
     let plan = RowPlan::new(gpu, c);
     let pipeline = gpu.pipeline(plan.shader(&SHADER, &SHADER_PORTABLE), "main", &plan.constants())?;
     let iters = plan.norm_iters(rows);
-    let params = [
-        rows as u32,
-        c as u32,
-        x.offset() as u32,
-        out.offset() as u32,
-        weight.offset() as u32,
-        eps.to_bits(),
-        iters as u32,
-    ];
+    let params = Params {
+        rows: rows as u32,
+        c: c as u32,
+        x_off: x.offset() as u32,
+        out_off: out.offset() as u32,
+        w_off: weight.offset() as u32,
+        eps,
+        iters: iters as u32,
+    };
     let label = format!("{OP}[team {} x {}, {iters} rows]", plan.team, plan.per);
     gpu.kernel(label, pipeline, &params, &[x, weight, out], plan.grid_iters(gpu, rows, iters)?)
 }

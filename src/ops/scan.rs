@@ -10,7 +10,7 @@ use std::cell::RefCell;
 
 use super::{run_check_u32, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Grid, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Grid, Kernel, Shader, Tensor};
 use crate::reference::{scan as reference, Rng};
 
 /// Workgroup-wide scans on subgroup operations (prelude; `override SG`).
@@ -21,6 +21,29 @@ pub const WORKGROUP_SCAN: &str = include_str!("../../shaders/workgroup_scan.wgsl
 const SCAN_WGSL: &str = include_str!("../../shaders/scan.wgsl");
 pub const SHADER: Shader = Shader { name: "scan", parts: &[WORKGROUP_SCAN_SUBGROUP, SCAN_WGSL] };
 pub const SHADER_PORTABLE: Shader = Shader { name: "scan.portable", parts: &[WORKGROUP_SCAN, SCAN_WGSL] };
+
+shader_params! {
+    /// `scan.wgsl`'s uniform (also compact.wgsl's): the count's offset, its length map (`ceil(count / n_div) *
+    /// n_mul`), the level's divisor, the offsets, whether vals are given, and the count's clamp.
+    pub struct Params {
+        pub count_off: u32,
+        pub n_div: u32,
+        pub n_mul: u32,
+        pub level_div: u32,
+        pub src_off: u32,
+        pub dst_off: u32,
+        pub aux_off: u32,
+        pub val_off: u32,
+        pub has_vals: u32,
+        pub cap: u32,
+    }
+}
+
+shader_params! {
+    /// The uniform of `scan.wgsl`'s `dispatch_args`: the count, its clamp, and up to `MAX_ARGS` grids
+    /// `(n_div, n_mul, per_wg, 0)` to write.
+    pub struct ArgsParams { pub count_off: u32, pub cap: u32, pub n_entries: u32, pub max_dim: u32, pub entries: [[u32; 4]; 32] }
+}
 
 /// Workgroup size of the scan kernels.
 const WG: u32 = 256;
@@ -118,11 +141,16 @@ impl CountSource {
         if let Some((args, entries)) = &self.indirect {
             let entries = entries.borrow();
             let max_dim = gpu.limits().max_compute_workgroups_per_dimension;
-            let mut p = vec![self.tensor.offset() as u32, self.cap as u32, entries.len() as u32, max_dim];
-            for e in entries.iter() {
-                p.extend([e[0], e[1], e[2], 0]);
+            let mut p = ArgsParams {
+                count_off: self.tensor.offset() as u32,
+                cap: self.cap as u32,
+                n_entries: entries.len() as u32,
+                max_dim,
+                entries: [[0; 4]; MAX_ARGS],
+            };
+            for (slot, e) in p.entries.iter_mut().zip(entries.iter()) {
+                *slot = [e[0], e[1], e[2], 0];
             }
-            p.resize(4 + 4 * MAX_ARGS, 0);
             let pl = pipeline(gpu, (&SHADER, &SHADER_PORTABLE), WG, "dispatch_args", &[])?;
             all.push(gpu.kernel("dispatch_args", pl, &p, &[&self.tensor, args], gpu.grid(1)?)?);
             keep.push(args.clone());
@@ -217,20 +245,19 @@ impl Job<'_> {
     }
 
     /// The shader's `Params` for a kernel of level `level` (see scan.wgsl).
-    pub fn params(&self, level: usize, src: &Tensor, dst: &Tensor, aux: &Tensor, vals: Option<&Tensor>) -> Vec<u32> {
-        let level_div = (BLOCK as u64).pow(level as u32).min(u32::MAX as u64) as u32;
-        vec![
-            self.count.tensor.offset() as u32,
-            self.n_div as u32,
-            self.n_mul as u32,
-            level_div,
-            src.offset() as u32,
-            dst.offset() as u32,
-            aux.offset() as u32,
-            vals.map_or(0, |v| v.offset() as u32),
-            vals.is_some() as u32,
-            self.count.cap.min(u32::MAX as usize) as u32,
-        ]
+    pub fn params(&self, level: usize, src: &Tensor, dst: &Tensor, aux: &Tensor, vals: Option<&Tensor>) -> Params {
+        Params {
+            count_off: self.count.tensor.offset() as u32,
+            n_div: self.n_div as u32,
+            n_mul: self.n_mul as u32,
+            level_div: (BLOCK as u64).pow(level as u32).min(u32::MAX as u64) as u32,
+            src_off: src.offset() as u32,
+            dst_off: dst.offset() as u32,
+            aux_off: aux.offset() as u32,
+            val_off: vals.map_or(0, |v| v.offset() as u32),
+            has_vals: vals.is_some() as u32,
+            cap: self.count.cap.min(u32::MAX as usize) as u32,
+        }
     }
 }
 

@@ -10,7 +10,7 @@
 use super::seq::{LenBuffer, MatView, SeqLen};
 use super::{run_check, Check};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 use crate::reference::{selective_scan as reference, Rng, Tol};
 
 const SCAN: &str = include_str!("../../shaders/selective_scan.wgsl");
@@ -26,6 +26,32 @@ pub const SHADER_SUBGROUP: Shader = Shader {
 };
 
 const OP: &str = "selective_scan";
+
+shader_params! {
+    /// `selective_scan.wgsl`'s uniform: the capacity, channels, the length's and the chunk states' offsets,
+    /// and each view's offset and row stride (`_ld`).
+    pub struct Params {
+        pub l_max: u32,
+        pub d: u32,
+        pub len_off: u32,
+        pub sd_off: u32,
+        pub x_off: u32,
+        pub x_ld: u32,
+        pub dt_off: u32,
+        pub dt_ld: u32,
+        pub b_off: u32,
+        pub b_ld: u32,
+        pub c_off: u32,
+        pub c_ld: u32,
+        pub z_off: u32,
+        pub z_ld: u32,
+        pub y_off: u32,
+        pub y_ld: u32,
+        pub a_off: u32,
+        pub dskip_off: u32,
+        pub bias_off: u32,
+    }
+}
 /// The largest state size N (`d_state`) the shader holds in registers.
 pub const MAX_STATE: usize = 16;
 /// Steps per chunk, chosen by measurement on lavapipe (`cargo bench --bench selective_scan`).
@@ -179,27 +205,27 @@ impl SelectiveScan {
             ("SOFTPLUS", delta_softplus as u32 as f64),
             ("GATE", z.is_some() as u32 as f64),
         ];
-        let params = [
-            l_max as u32,
-            d as u32,
-            len.tensor.offset() as u32,
-            (state.offset() + nchunks * n * d) as u32,
-            x.start() as u32,
-            x.stride as u32,
-            delta.start() as u32,
-            delta.stride as u32,
-            b.start() as u32,
-            b.stride as u32,
-            c.start() as u32,
-            c.stride as u32,
-            z.map_or(0, |z| z.start()) as u32,
-            z.map_or(0, |z| z.stride) as u32,
-            y.start() as u32,
-            y.stride as u32,
-            a.offset() as u32,
-            d_skip.offset() as u32,
-            delta_bias.map_or(0, |t| t.offset()) as u32,
-        ];
+        let params = Params {
+            l_max: l_max as u32,
+            d: d as u32,
+            len_off: len.tensor.offset() as u32,
+            sd_off: (state.offset() + nchunks * n * d) as u32,
+            x_off: x.start() as u32,
+            x_ld: x.stride as u32,
+            dt_off: delta.start() as u32,
+            dt_ld: delta.stride as u32,
+            b_off: b.start() as u32,
+            b_ld: b.stride as u32,
+            c_off: c.start() as u32,
+            c_ld: c.stride as u32,
+            z_off: z.map_or(0, |z| z.start()) as u32,
+            z_ld: z.map_or(0, |z| z.stride) as u32,
+            y_off: y.start() as u32,
+            y_ld: y.stride as u32,
+            a_off: a.offset() as u32,
+            dskip_off: d_skip.offset() as u32,
+            bias_off: delta_bias.map_or(0, |t| t.offset()) as u32,
+        };
         // Absent optional inputs bind a read-only input in their place; the shader never reads them.
         let bias_t = delta_bias.unwrap_or(d_skip);
         let z_t = z.map_or(x.tensor, |z| z.tensor);

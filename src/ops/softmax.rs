@@ -9,7 +9,7 @@ use std::ops::Range;
 use super::rows::{RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{softmax as reference, Rng, Tol};
 
 const SRC: &str = include_str!("../../shaders/softmax.wgsl");
@@ -19,6 +19,19 @@ pub const SHADER: Shader = Shader { name: "softmax", parts: &[REDUCE_SUBGROUP, S
 pub const SHADER_PORTABLE: Shader = Shader { name: "softmax.portable", parts: &[REDUCE_WORKGROUP, SRC] };
 
 const OP: &str = "softmax";
+
+shader_params! {
+    /// `softmax.wgsl`'s uniform: `lines` of `len` values `inner` apart, each side's offset and outer stride.
+    pub struct Params {
+        pub lines: u32,
+        pub len: u32,
+        pub inner: u32,
+        pub x_off: u32,
+        pub x_stride: u32,
+        pub out_off: u32,
+        pub out_stride: u32,
+    }
+}
 
 /// `out = softmax(x)` along `axis` of `x`'s shape. `out` has `x`'s element count; tensors must not alias.
 pub fn softmax(gpu: &Gpu, x: &Tensor, axis: usize, out: &Tensor) -> Result<Kernel> {
@@ -60,15 +73,15 @@ pub fn softmax_range(gpu: &Gpu, x: &Tensor, axis: usize, range: Range<usize>, ou
         return shape_err(OP, "input and output must be different buffers");
     }
     let lines = outer * inner;
-    let params = [
-        lines as u32,
-        len as u32,
-        inner as u32,
-        (x.offset() + range.start * inner) as u32,
-        (a * inner) as u32,
-        (out.offset() + out_c0 * inner) as u32,
-        (out_a * inner) as u32,
-    ];
+    let params = Params {
+        lines: lines as u32,
+        len: len as u32,
+        inner: inner as u32,
+        x_off: (x.offset() + range.start * inner) as u32,
+        x_stride: (a * inner) as u32,
+        out_off: (out.offset() + out_c0 * inner) as u32,
+        out_stride: (out_a * inner) as u32,
+    };
     if inner == 1 {
         let plan = RowPlan::new(gpu, len);
         let pipeline = gpu.pipeline(plan.shader(&SHADER, &SHADER_PORTABLE), "rows", &plan.constants())?;

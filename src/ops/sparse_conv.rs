@@ -41,7 +41,7 @@ use super::radix_sort::RadixSort;
 use super::scan::CountSource;
 use super::{run_check, Check, Count, Passes};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{sparse_conv as reference, Rng};
 
 pub const MAP_SHADER: Shader =
@@ -50,6 +50,77 @@ pub const SHADERS: MatmulShaders = crate::matmul_shaders!("sparse_conv", "../../
 
 /// The neighbour map's "no input here" marker (the hash table's absent value).
 pub const EMPTY: u32 = super::hash_table::EMPTY;
+
+shader_params! {
+    /// `sparse_conv.wgsl`'s uniform: channels (`coutp` padded), taps, the capacities, the offsets, the
+    /// tap-sorted plan's (`perm_off`, `masks_off`), where x continues in its second binding (`x_split`,
+    /// `x_hi_off`), and the chunk's first row and row count.
+    pub struct Params {
+        pub cin: u32,
+        pub cout: u32,
+        pub coutp: u32,
+        pub kvol: u32,
+        pub cap_in: u32,
+        pub cap_out: u32,
+        pub count_off: u32,
+        pub x_off: u32,
+        pub out_off: u32,
+        pub res_off: u32,
+        pub perm_off: u32,
+        pub masks_off: u32,
+        pub x_split: u32,
+        pub x_hi_off: u32,
+        pub row0: u32,
+        pub rows: u32,
+    }
+}
+
+shader_params! {
+    /// `sparse_conv_map.wgsl`'s uniform: the count, capacities and taps; the input and output grids; the
+    /// kernel, stride and padding with the reach `m = mz * my * mx` of one input; what `count_sites` counts
+    /// ([`SiteCount`]); the plan's offsets; the row chunks.
+    pub struct MapParams {
+        pub count_off: u32,
+        pub cap_in: u32,
+        pub cap_out: u32,
+        pub kvol: u32,
+        pub in_d: u32,
+        pub in_h: u32,
+        pub in_w: u32,
+        pub coords_off: u32,
+        pub out_d: u32,
+        pub out_h: u32,
+        pub out_w: u32,
+        pub mode: u32,
+        pub kd: u32,
+        pub kh: u32,
+        pub kw: u32,
+        pub m: u32,
+        pub sd: u32,
+        pub sh: u32,
+        pub sw: u32,
+        pub my: u32,
+        pub pd: u32,
+        pub ph: u32,
+        pub pw: u32,
+        pub mx: u32,
+        pub perm_off: u32,
+        pub masks_off: u32,
+        pub chunk_rows: u32,
+        pub n_chunks: u32,
+    }
+}
+
+/// What `count_sites` of `sparse_conv_map.wgsl` counts ([`MapParams::mode`]).
+#[derive(Clone, Copy, Debug)]
+enum SiteCount {
+    /// The outputs of a submanifold convolution: the input sites.
+    Submanifold = 0,
+    /// The outputs of a strided convolution: the kept unique candidates.
+    Strided = 1,
+    /// The candidate outputs, `n_in * m`.
+    Candidates = 2,
+}
 
 /// The geometry of a sparse convolution; `[z, y, x]` triples.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -251,17 +322,37 @@ impl NeighbourMap {
         let out_count = counts.view(0, &[1])?;
         let query_count = counts.view(1, &[1])?;
         let cand_count = counts.view(3, &[1])?;
-        let params = |mode: u32, count_off: usize, coords_off: usize| -> Vec<u32> {
-            let mut p = vec![count_off, cap_in, cap_out, kvol];
-            p.extend([in_shape[0], in_shape[1], in_shape[2], coords_off]);
-            p.extend([out_shape[0], out_shape[1], out_shape[2], 0]);
-            p.extend([desc.kernel[0], desc.kernel[1], desc.kernel[2], m]);
-            p.extend([desc.stride[0], desc.stride[1], desc.stride[2], reach[1]]);
-            p.extend([desc.padding[0], desc.padding[1], desc.padding[2], reach[2]]);
-            p.extend([0, 0, chunk_rows, chunks]);
-            let mut p: Vec<u32> = p.into_iter().map(|v| v as u32).collect();
-            p[11] = mode;
-            p
+        let u = |v: usize| v as u32;
+        // Only count_sites reads the mode.
+        let params = |mode: SiteCount, count_off: usize, coords_off: usize| MapParams {
+            count_off: u(count_off),
+            cap_in: u(cap_in),
+            cap_out: u(cap_out),
+            kvol: u(kvol),
+            in_d: u(in_shape[0]),
+            in_h: u(in_shape[1]),
+            in_w: u(in_shape[2]),
+            coords_off: u(coords_off),
+            out_d: u(out_shape[0]),
+            out_h: u(out_shape[1]),
+            out_w: u(out_shape[2]),
+            mode: mode as u32,
+            kd: u(desc.kernel[0]),
+            kh: u(desc.kernel[1]),
+            kw: u(desc.kernel[2]),
+            m: u(m),
+            sd: u(desc.stride[0]),
+            sh: u(desc.stride[1]),
+            sw: u(desc.stride[2]),
+            my: u(reach[1]),
+            pd: u(desc.padding[0]),
+            ph: u(desc.padding[1]),
+            pw: u(desc.padding[2]),
+            mx: u(reach[2]),
+            perm_off: 0,
+            masks_off: 0,
+            chunk_rows: u(chunk_rows),
+            n_chunks: u(chunks),
         };
         let pl = |entry: &str| gpu.pipeline(&MAP_SHADER, entry, &[]);
         let mut scratch = Vec::new();
@@ -271,7 +362,7 @@ impl NeighbourMap {
         let in_keys = gpu.zeros(&[cap_in.max(1)], DType::U32)?;
         let in_vals = gpu.zeros(&[cap_in.max(1)], DType::U32)?;
         let table = HashTable::new(gpu, cap_in.max(1))?;
-        let p_in = params(0, count_t.offset(), coords.offset());
+        let p_in = params(SiteCount::Submanifold, count_t.offset(), coords.offset());
         list.push(gpu.kernel(
             "sparse_conv.keys",
             pl("keys")?,
@@ -287,7 +378,7 @@ impl NeighbourMap {
         list.extend(table.insert(gpu, &in_keys, &in_vals, in_count)?.list);
 
         let (out_coords, sort) = if desc.subm {
-            let mode = params(0, count_t.offset(), 0);
+            let mode = params(SiteCount::Submanifold, count_t.offset(), 0);
             let k = gpu.kernel(
                 "sparse_conv.count",
                 pl("count_sites")?,
@@ -305,7 +396,7 @@ impl NeighbourMap {
             let uniq = gpu.zeros(&[n_cand.max(1)], DType::U32)?;
             let kept = gpu.zeros(&[1], DType::U32)?;
             let out_coords = gpu.zeros(&[cap_out.max(1), 4], DType::I32)?;
-            let p_cand = params(2, count_t.offset(), coords.offset());
+            let p_cand = params(SiteCount::Candidates, count_t.offset(), coords.offset());
             list.push(gpu.kernel(
                 "sparse_conv.count_candidates",
                 pl("count_sites")?,
@@ -331,14 +422,14 @@ impl NeighbourMap {
                 source.grid(gpu, 1, m, 256)?,
             )?;
             let compacted = compact.kernels(gpu, &flags, Some(&cand), &uniq, &kept, Count::Device(&cand_count))?;
-            let p_out = params(1, count_t.offset(), 0);
+            let p_out = params(SiteCount::Strided, count_t.offset(), 0);
             let counted =
                 gpu.kernel("sparse_conv.count", pl("count_sites")?, &p_out, &[&count_t, &kept, &counts], gpu.grid(1)?)?;
             let outs = CountSource::new(gpu, OP, Count::Device(&out_count), cap_out)?;
             let decode = gpu.kernel(
                 "sparse_conv.decode",
                 pl("decode")?,
-                &params(1, 0, 0),
+                &params(SiteCount::Strided, 0, 0),
                 &[&out_count, &uniq, &out_coords],
                 outs.grid(gpu, 1, 1, 256)?,
             )?;
@@ -365,7 +456,7 @@ impl NeighbourMap {
         let taps = gpu.kernel(
             "sparse_conv.taps",
             pl("taps")?,
-            &params(0, 0, out_coords.offset()),
+            &params(SiteCount::Submanifold, 0, out_coords.offset()),
             &[&out_count, &out_coords, &queries],
             outs.grid(gpu, 1, kvol, 256)?,
         )?;
@@ -375,9 +466,11 @@ impl NeighbourMap {
             // Tap masks, the rows sorted by them, the neighbours and sites in that order, the tiles' unions.
             let row_masks = gpu.zeros(&[cap_out.max(1)], DType::U32)?;
             let row_ids = gpu.zeros(&[cap_out.max(1)], DType::U32)?;
-            let mut p = params(0, 0, 0);
-            p[24] = perm_off as u32;
-            p[25] = masks_off as u32;
+            let p = MapParams {
+                perm_off: perm_off as u32,
+                masks_off: masks_off as u32,
+                ..params(SiteCount::Submanifold, 0, 0)
+            };
             out_list.push(gpu.kernel(
                 "sparse_conv.tap_masks",
                 pl("tap_masks")?,
@@ -723,27 +816,24 @@ impl SparseConv3d {
                 1 => map.out_count(),
                 _ => map.chunk_count(c)?,
             };
-            let params = [
-                self.cin,
-                self.cout,
-                coutp,
-                kvol,
-                map.cap_in,
-                map.cap_out,
-                count_c.offset(),
-                x_lo.offset(),
-                out_c.offset(),
-                epi_c.res_offset(),
-                perm_off,
-                masks_off,
-                x_split,
-                x_hi.offset(),
-                row0,
-                rows_c,
-            ]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
+            let params = Params {
+                cin: idx(OP, self.cin)?,
+                cout: idx(OP, self.cout)?,
+                coutp: idx(OP, coutp)?,
+                kvol: idx(OP, kvol)?,
+                cap_in: idx(OP, map.cap_in)?,
+                cap_out: idx(OP, map.cap_out)?,
+                count_off: idx(OP, count_c.offset())?,
+                x_off: idx(OP, x_lo.offset())?,
+                out_off: idx(OP, out_c.offset())?,
+                res_off: idx(OP, epi_c.res_offset())?,
+                perm_off: idx(OP, perm_off)?,
+                masks_off: idx(OP, masks_off)?,
+                x_split: idx(OP, x_split)?,
+                x_hi_off: idx(OP, x_hi.offset())?,
+                row0: idx(OP, row0)?,
+                rows: idx(OP, rows_c)?,
+            };
             let rows = CountSource::new(gpu, OP, Count::Device(&count_c), rows_c)?;
             let grid = rows.grid(gpu, tile_rows, self.cout.div_ceil(tile_cols), 1)?;
             let label = match map.chunks() {

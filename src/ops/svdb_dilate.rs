@@ -24,12 +24,31 @@ use super::matmul::idx;
 use super::scan::{CountSource, Passes};
 use super::{check_f32, Check, Count};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
 use crate::reference::{svdb_dilate as reference, Rng, Tol};
 
 pub const SHADER: Shader = Shader { name: "svdb_dilate", parts: &[include_str!("../../shaders/svdb_dilate.wgsl")] };
 
 const OP: &str = "svdb_dilate";
+
+shader_params! {
+    /// `svdb_dilate.wgsl`'s uniform: the count, capacity, channels and BEV grid, the offsets, and the
+    /// foreground logit bound.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub channels: u32,
+        pub ny: u32,
+        pub nx: u32,
+        pub coords_off: u32,
+        pub feat_off: u32,
+        pub bound: f32,
+        pub logits_off: u32,
+        pub add_off: u32,
+        pub _p0: u32,
+        pub _p1: u32,
+    }
+}
 
 /// The counters of one dilation.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -138,20 +157,20 @@ impl SvdbDilate {
             idx(OP, t.offset() + t.numel())?;
         }
         let n_src = CountSource::new(gpu, OP, count, cap)?;
-        let p = [
-            n_src.tensor.offset() as u32,
-            cap as u32,
-            c as u32,
-            ny as u32,
-            nx as u32,
-            coords.offset() as u32,
-            features.offset() as u32,
-            self.bound.to_bits(),
-            logits.offset() as u32,
-            add_features.offset() as u32,
-            0,
-            0,
-        ];
+        let p = Params {
+            count_off: n_src.tensor.offset() as u32,
+            cap: cap as u32,
+            channels: c as u32,
+            ny: ny as u32,
+            nx: nx as u32,
+            coords_off: coords.offset() as u32,
+            feat_off: features.offset() as u32,
+            bound: self.bound,
+            logits_off: logits.offset() as u32,
+            add_off: add_features.offset() as u32,
+            _p0: 0,
+            _p1: 0,
+        };
         let pl = |e: &str| gpu.pipeline(&SHADER, e, &[]);
         let cells = ny * nx;
         let (st, occ, ct) = (&self.stats, &self.occ, &n_src.tensor.clone());

@@ -11,7 +11,7 @@
 use super::matmul::idx;
 use super::{run_check, run_check_u32, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::svdb_seq::{self as reference, svdb_pos_input};
 use crate::reference::{Rng, Tol};
 
@@ -20,6 +20,16 @@ pub const KEYS_SHADER: Shader =
     Shader { name: "svdb_branch_keys", parts: &[include_str!("../../shaders/svdb_branch_keys.wgsl")] };
 
 const OP: &str = "svdb_pos";
+
+shader_params! {
+    /// `svdb_pos.wgsl`'s uniform: `n` coordinate rows, the offsets and the window period.
+    pub struct PosParams { pub n: u32, pub coords_off: u32, pub pos_off: u32, pub period: u32 }
+}
+
+shader_params! {
+    /// `svdb_branch_keys.wgsl`'s uniform: the rows, the count's and keys' offsets and the key bits.
+    pub struct KeysParams { pub cap: u32, pub count_off: u32, pub keys_off: u32, pub bits: u32 }
+}
 
 /// `pos [>= count, 8]` f32 from the first `count` rows of `coords [cap, 4]` i32, period `period`.
 pub fn svdb_pos(gpu: &Gpu, coords: &Tensor, count: usize, period: usize, pos: &Tensor) -> Result<Kernel> {
@@ -41,7 +51,12 @@ pub fn svdb_pos(gpu: &Gpu, coords: &Tensor, count: usize, period: usize, pos: &T
     }
     idx(OP, coords.offset() + 4 * rows)?;
     idx(OP, pos.offset() + pos.numel())?;
-    let params = [idx(OP, count)?, idx(OP, coords.offset())?, idx(OP, pos.offset())?, period as u32];
+    let params = PosParams {
+        n: idx(OP, count)?,
+        coords_off: idx(OP, coords.offset())?,
+        pos_off: idx(OP, pos.offset())?,
+        period: period as u32,
+    };
     let pipeline = gpu.pipeline(&POS_SHADER, "main", &[])?;
     gpu.kernel(format!("{OP}.p{period}"), pipeline, &params, &[coords, pos], gpu.grid(count.div_ceil(256) as u64)?)
 }
@@ -69,7 +84,8 @@ pub fn branch_keys(gpu: &Gpu, keys: &Tensor, count: &Tensor, bits: u32, fwd: &Te
         return shape_err(OP, format!("bits must be 1..=31 (the padding key 2^bits is a u32), got {bits}"));
     }
     idx(OP, keys.offset() + cap)?;
-    let params = [idx(OP, cap)?, idx(OP, count.offset())?, idx(OP, keys.offset())?, bits];
+    let params =
+        KeysParams { cap: idx(OP, cap)?, count_off: idx(OP, count.offset())?, keys_off: idx(OP, keys.offset())?, bits };
     let pipeline = gpu.pipeline(&KEYS_SHADER, "main", &[])?;
     gpu.kernel(
         format!("{OP}.branch_keys"),

@@ -18,12 +18,26 @@ use super::radix_sort::RadixSort;
 use super::scan::{CountSource, Passes};
 use super::{check_f32, run_check_u32, Check, Count};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
 use crate::reference::{top_k as reference, Rng};
 
 pub const SHADER: Shader = Shader { name: "top_k", parts: &[include_str!("../../shaders/top_k.wgsl")] };
 
 const OP: &str = "top_k";
+
+shader_params! {
+    /// `top_k.wgsl`'s uniform: the count, capacity, `k` and the offsets.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub k: u32,
+        pub scores_off: u32,
+        pub indices_off: u32,
+        pub values_off: u32,
+        pub _p0: u32,
+        pub _p1: u32,
+    }
+}
 /// The largest `k` (`num_proposals` is 200).
 pub const MAX_K: usize = 1024;
 /// Index of the entries past a device count.
@@ -115,16 +129,16 @@ impl TopK {
             idx(OP, t.offset() + t.numel())?;
         }
         let src = CountSource::new(gpu, OP, count, self.capacity)?;
-        let p = [
-            src.tensor.offset() as u32,
-            self.capacity as u32,
-            self.k as u32,
-            scores.offset() as u32,
-            indices.offset() as u32,
-            values.offset() as u32,
-            0,
-            0,
-        ];
+        let p = Params {
+            count_off: src.tensor.offset() as u32,
+            cap: self.capacity as u32,
+            k: self.k as u32,
+            scores_off: scores.offset() as u32,
+            indices_off: indices.offset() as u32,
+            values_off: values.offset() as u32,
+            _p0: 0,
+            _p1: 0,
+        };
         let ct = src.tensor.clone();
         let pl = |e: &str| gpu.pipeline(&SHADER, e, &[]);
         let (hist, sel) = (&self.hist, &self.sel);

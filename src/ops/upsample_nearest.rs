@@ -3,13 +3,29 @@
 
 use super::{check_f32, check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{upsample_nearest as reference, Rng, Tol};
 
 pub const SHADER: Shader =
     Shader { name: "upsample_nearest", parts: &[include_str!("../../shaders/upsample_nearest.wgsl")] };
 
 const OP: &str = "upsample_nearest";
+
+shader_params! {
+    /// `upsample_nearest.wgsl`'s uniform: `n` outputs, the sizes, PyTorch's scales and the offsets.
+    pub struct Params {
+        pub n: u32,
+        pub hi: u32,
+        pub wi: u32,
+        pub ho: u32,
+        pub wo: u32,
+        pub scale_h: f32,
+        pub scale_w: f32,
+        pub x_off: u32,
+        pub add_off: u32,
+        pub out_off: u32,
+    }
+}
 
 /// `out = nearest(x)` (+ `add` when given; `add` has `out`'s element count). `x` is `[.., H_in, W_in]`,
 /// `out` `[.., H_out, W_out]` with the same leading dimensions (any sizes, down-sampling too).
@@ -45,20 +61,20 @@ fn launch(gpu: &Gpu, x: &Tensor, add: Option<&Tensor>, out: &Tensor, mode: u32) 
         return shape_err(OP, "input and output must be different buffers");
     }
     // PyTorch's scale: the input size over the output size, in f32.
-    let (scale_h, scale_w) = ((hi as f32 / ho as f32).to_bits(), (wi as f32 / wo as f32).to_bits());
+    let (scale_h, scale_w) = (hi as f32 / ho as f32, wi as f32 / wo as f32);
     let n = out.numel();
-    let params = [
-        n as u32,
-        hi as u32,
-        wi as u32,
-        ho as u32,
-        wo as u32,
+    let params = Params {
+        n: n as u32,
+        hi: hi as u32,
+        wi: wi as u32,
+        ho: ho as u32,
+        wo: wo as u32,
         scale_h,
         scale_w,
-        x.offset() as u32,
-        add.map_or(0, |a| a.offset()) as u32,
-        out.offset() as u32,
-    ];
+        x_off: x.offset() as u32,
+        add_off: add.map_or(0, |a| a.offset()) as u32,
+        out_off: out.offset() as u32,
+    };
     let pipeline = gpu.pipeline(&SHADER, "main", &[("MODE", mode as f64)])?;
     let label = format!("{OP}.{}", ["plain", "add", "accumulate"][mode as usize]);
     gpu.kernel(label, pipeline, &params, &[x, add.unwrap_or(x), out], gpu.grid(n.div_ceil(256) as u64)?)

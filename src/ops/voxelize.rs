@@ -21,13 +21,35 @@ use super::radix_sort::RadixSort;
 use super::scan::{CountSource, Passes};
 use super::{compact::Compact, Check, Count};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Shader, Tensor};
+use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
 use crate::model::config::Config;
 use crate::reference::{voxelize as reference, Rng};
 
 pub const SHADER: Shader = Shader { name: "voxelize", parts: &[include_str!("../../shaders/voxelize.wgsl")] };
 
 const OP: &str = "voxelize";
+
+shader_params! {
+    /// `voxelize.wgsl`'s uniform: the count and point capacity, features, the per-voxel and voxel limits,
+    /// the grid, the key of an out-of-grid point, the points' offset, and the range and voxel size.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub features: u32,
+        pub max_points: u32,
+        pub max_voxels: u32,
+        pub gx: u32,
+        pub gy: u32,
+        pub gz: u32,
+        pub invalid_key: u32,
+        pub pts_off: u32,
+        pub _p0: u32,
+        pub _p1: u32,
+        pub range_min: [f32; 4],
+        pub range_max: [f32; 4],
+        pub voxel_size: [f32; 4],
+    }
+}
 /// Counters in [`Voxelize::stats`] (the shader's STATS).
 pub const STATS: usize = 8;
 
@@ -203,27 +225,26 @@ impl Voxelize {
         Ok(VoxelStats::from_words(&gpu.download::<u32>(&self.stats)?))
     }
 
-    fn params(&self, count_off: usize, pts_off: usize) -> Vec<u32> {
+    fn params(&self, count_off: usize, pts_off: usize) -> Params {
         let d = &self.desc;
-        let mut p = vec![
-            count_off as u32,
-            self.max_points as u32,
-            d.features as u32,
-            d.max_points_per_voxel.min(u32::MAX as usize) as u32,
-            d.max_voxels as u32,
-            d.grid_xyz[0] as u32,
-            d.grid_xyz[1] as u32,
-            d.grid_xyz[2] as u32,
-            d.cells() as u32,
-            pts_off as u32,
-            0,
-            0,
-        ];
-        for v in [d.range_min, d.range_max, d.voxel_size] {
-            p.extend(v.iter().map(|x| x.to_bits()));
-            p.push(0);
+        let vec4 = |v: [f32; 3]| [v[0], v[1], v[2], 0.0];
+        Params {
+            count_off: count_off as u32,
+            cap: self.max_points as u32,
+            features: d.features as u32,
+            max_points: d.max_points_per_voxel.min(u32::MAX as usize) as u32,
+            max_voxels: d.max_voxels as u32,
+            gx: d.grid_xyz[0] as u32,
+            gy: d.grid_xyz[1] as u32,
+            gz: d.grid_xyz[2] as u32,
+            invalid_key: d.cells() as u32,
+            pts_off: pts_off as u32,
+            _p0: 0,
+            _p1: 0,
+            range_min: vec4(d.range_min),
+            range_max: vec4(d.range_max),
+            voxel_size: vec4(d.voxel_size),
         }
-        p
     }
 
     /// The kernels voxelizing the first `count` rows of `points [N, F]` f32 (`count` at most

@@ -5,7 +5,8 @@
 
 use std::time::{Duration, Instant};
 
-use bevdilation::ops::dcnv3::{bytes_moved, dcnv3, random_inputs, Dcnv3};
+use bevdilation::ops::dcnv3::{bytes_moved, dcnv3, Dcnv3};
+use bevdilation::reference::dcnv3::random_inputs;
 use bevdilation::{DType, Gpu, Kernel, Tensor};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 

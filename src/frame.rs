@@ -24,14 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::calib::{Mat3, Mat4};
 use crate::error::{Error, Result};
 use crate::model::config::Config;
-
-/// An 8-bit RGB image, row-major `[height, width, 3]`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct RgbImage {
-    pub width: usize,
-    pub height: usize,
-    pub data: Vec<u8>,
-}
+pub use crate::types::RgbImage;
 
 /// One camera of a frame: its calibration and its image.
 #[derive(Clone, Debug, PartialEq)]

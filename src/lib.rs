@@ -5,6 +5,7 @@
 
 pub mod bev_png;
 pub mod calib;
+pub mod checks;
 pub mod detections;
 pub mod error;
 pub mod eval;
@@ -15,6 +16,7 @@ pub mod nuscenes;
 pub mod ops;
 pub mod reference;
 pub mod synth;
+pub mod types;
 
 pub use error::{Error, Result};
 pub use gpu::{DType, Gpu, GpuOptions, Kernel, Tensor};

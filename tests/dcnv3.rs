@@ -5,7 +5,8 @@
 //! packed offset+mask layout, views, the mask softmax chain, grids past 65535 workgroups, bad input.
 mod common;
 
-use bevdilation::ops::dcnv3::{dcnv3, dcnv3_packed, random_inputs, Dcnv3};
+use bevdilation::ops::dcnv3::{dcnv3, dcnv3_packed, Dcnv3};
+use bevdilation::reference::dcnv3::random_inputs;
 use bevdilation::reference::{dcnv3 as reference, Rng, Tol};
 use bevdilation::{DType, Gpu, Tensor};
 use common::{assert_close, gpu};
@@ -327,6 +328,6 @@ fn bad_shapes_are_errors() {
 
 #[test]
 fn self_check_passes() {
-    let check = bevdilation::ops::dcnv3::self_check(gpu()).unwrap();
+    let check = bevdilation::checks::dcnv3::self_check(gpu()).unwrap();
     assert!(check.passed, "{check:?}");
 }

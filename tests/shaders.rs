@@ -63,13 +63,13 @@ fn every_shader_validates_with_naga() {
 
 #[test]
 fn self_checks_pass_and_cover_every_shader_file() {
-    // `bevdilation devices` runs ops::self_checks(); run them on the adapter as it is and without subgroups
+    // `bevdilation devices` runs checks::self_checks(); run them on the adapter as it is and without subgroups
     // (the portable variants): every file of shaders/ must be part of a shader one of them compiled. The
     // subgroup kernels need 8-lane subgroups (lavapipe's, as in CI).
     let mut compiled = BTreeSet::new();
     let mut failed = Vec::new();
     for gpu in [common::gpu(), common::gpu_without_subgroups()] {
-        for check in bevdilation::ops::self_checks() {
+        for check in bevdilation::checks::self_checks() {
             let c = check(gpu).unwrap();
             if !c.passed {
                 failed.push(format!("{} ({:?}): max |err| {} over {:?}", c.op, gpu.features(), c.max_abs_err, c.tol));

@@ -39,7 +39,12 @@ fn golden_tiny_encoder() {
         assert_eq!(gpu.download::<u32>(&d).unwrap()[0], 0, "no strided output dropped");
     }
     let sites: Vec<[i32; 4]> = coords.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
-    let want_ref = reference::forward(&cfg, &weights, &sites, &feats).unwrap();
+    let d = &cfg.derived;
+    let layout = reference::EncoderLayout {
+        sparse_shape: d.sparse_shape,
+        stages: d.encoder.iter().map(|s| (s.basic_blocks, s.down.as_ref().map(|down| down.padding_zyx))).collect(),
+    };
+    let want_ref = reference::forward(&layout, &weights, &sites, &feats).unwrap();
     // README: ~1e-6 relative per operator, up to ~1e-4 through deep stacks (another summation order).
     let tol = Tol { abs: 1e-4, rel: 1e-3 };
     for ((name, out), (rname, rsites, rfeats)) in enc.outputs().iter().zip(&want_ref) {

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use bevdilation::bev_png::{self, BevScene};
+use bevdilation::checks::self_checks;
 use bevdilation::detections::DetectionsFile;
 use bevdilation::eval::results::{keep_top_scores, Results, Submission, SubmissionBox};
 use bevdilation::eval::{evaluate_files, split_sample_tokens, DetectionConfig};
@@ -17,7 +18,6 @@ use bevdilation::model::weights::{format_table, table};
 use bevdilation::model::{Config, Weights};
 use bevdilation::nuscenes::{frames, quaternion, NuScenes, Sample};
 use bevdilation::ops::matmul::MatmulCore;
-use bevdilation::ops::self_checks;
 use bevdilation::{Error, Gpu, Result};
 use clap::{Parser, Subcommand};
 

@@ -12,7 +12,7 @@ use crate::ops::conv2d::{Conv2d, Conv2dDesc};
 use crate::ops::elementwise::Act;
 use crate::ops::matmul::{Epilogue, ResidualAt};
 use crate::ops::Passes;
-use crate::reference::Rng;
+use crate::types::Rng;
 
 /// BN eps of the BEV BasicBlocks and decoders.
 pub const BN_EPS: f32 = 1e-3;

@@ -10,6 +10,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+pub use crate::types::mamba::MambaSizes;
 
 /// Widths of `img_view_transformer.lidar_input_net` (fixed in the original, not configured).
 pub const LIDAR_INPUT_NET_WIDTHS: [usize; 3] = [8, 32, 64];
@@ -255,18 +256,6 @@ pub struct BevEncoder {
     pub strides: Vec<usize>,
     /// Spatial size `[h, w]` of each level's output.
     pub level_hw: Vec<[usize; 2]>,
-}
-
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct MambaSizes {
-    pub d_model: usize,
-    pub d_inner: usize,
-    pub d_state: usize,
-    pub d_conv: usize,
-    /// `ceil(d_model / 16)`.
-    pub dt_rank: usize,
-    /// `x_proj` output `dt_rank + 2 * d_state`.
-    pub x_proj_out: usize,
 }
 
 #[derive(Clone, Debug, Default, PartialEq)]

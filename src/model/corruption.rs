@@ -44,7 +44,7 @@ use crate::calib::{inverse_affine, mul4, CameraCalib, Mat4};
 use crate::error::{Error, Result};
 use crate::model::camera::CameraRig;
 pub use crate::ops::depth_noise::DepthNoiseMode;
-use crate::reference::Rng;
+use crate::types::Rng;
 
 /// Dong et al.'s rotation-entry sigma per severity 1..=5 (before their factor 2).
 const BENCH_ROT: [f64; 5] = [0.002, 0.004, 0.006, 0.008, 0.010];

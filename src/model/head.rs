@@ -23,7 +23,7 @@ use crate::ops::matmul::{Epilogue, ResidualAt};
 use crate::ops::point_sample::{PointSample, SampleLayout};
 use crate::ops::top_k::TopK;
 use crate::ops::{copy, local_max, Count, Passes};
-use crate::reference::box_decode::Geometry;
+use crate::types::box_decode::Geometry;
 
 /// BN eps of every head layer (mmcv's default; the BEV blocks elsewhere use 1e-3).
 pub const BN_EPS: f32 = 1e-5;

@@ -26,7 +26,7 @@ use crate::ops::gemm::Linear;
 use crate::ops::layer_norm::layer_norm;
 use crate::ops::matmul::Epilogue;
 use crate::ops::Passes;
-use crate::reference::Rng;
+use crate::types::Rng;
 
 /// LayerNorm eps of the SBDB blocks and the DCN guide.
 pub const LN_EPS: f32 = 1e-6;

@@ -14,9 +14,10 @@ pub mod mamba;
 pub mod mm_dcn;
 pub mod params;
 pub mod profile;
-pub mod report;
+pub use crate::types::report;
 pub mod sbdb;
 pub mod sparse_encoder;
+pub mod stage;
 pub mod svdb;
 pub mod weights;
 

@@ -2,27 +2,12 @@
 //! of in-memory tensors (tests and benches: random weights at any size, which the config-checked
 //! [`Weights`] would reject).
 
-use std::collections::BTreeMap;
-
 use super::Weights;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::gpu::Gpu;
-use crate::ops::batch_norm::BatchNorm;
 use crate::ops::conv2d::{Conv2d, Conv2dDesc};
 use crate::ops::matmul::{MatmulCore, WeightStorage};
-use crate::reference::Rng;
-
-/// Tensors by official key.
-pub trait Params {
-    /// The tensor's shape and f32 data, or an error naming the key.
-    fn tensor(&self, key: &str) -> Result<(&[usize], &[f32])>;
-    fn contains(&self, key: &str) -> bool;
-    /// How the blocks store the weights of their matrix-product operators (Linear, conv2d,
-    /// conv_transpose2d, sparse conv) on the GPU; biases, norms and other small tensors stay f32.
-    fn weight_storage(&self) -> WeightStorage {
-        WeightStorage::F32
-    }
-}
+pub use crate::types::params::{batch_norm, shaped, ParamMap, Params};
 
 /// `params` read through another [`Params::weight_storage`] (e.g. the detector's f16 weight mode).
 pub struct StoredAs<'a> {
@@ -52,21 +37,6 @@ impl Params for Weights {
     }
 }
 
-/// `key`'s data, checked to have `shape`.
-pub fn shaped<'a>(p: &'a dyn Params, key: &str, shape: &[usize]) -> Result<&'a [f32]> {
-    let (s, data) = p.tensor(key)?;
-    if s != shape {
-        return Err(Error::Invalid(format!("weights: `{key}` has shape {s:?}, expected {shape:?}")));
-    }
-    Ok(data)
-}
-
-/// The eval-mode BatchNorm of `c` channels at `prefix` (`.weight`, `.bias`, `.running_mean`, `.running_var`).
-pub fn batch_norm(p: &dyn Params, prefix: &str, c: usize, eps: f32) -> Result<BatchNorm> {
-    let get = |name: &str| shaped(p, &format!("{prefix}.{name}"), &[c]).map(<[f32]>::to_vec);
-    BatchNorm::new(get("weight")?, get("bias")?, get("running_mean")?, get("running_var")?, eps)
-}
-
 /// The weight `[cout, cin/groups, kh, kw]` and bias (`conv.weight`, `conv.bias` when present) of the
 /// convolution at `conv`, with the BatchNorm at `bn` `(prefix, eps)` folded in when given.
 pub fn folded_conv(
@@ -90,68 +60,4 @@ pub fn folded_conv(
 pub fn conv_bn(gpu: &Gpu, p: &dyn Params, conv: &str, bn: Option<(&str, f32)>, desc: Conv2dDesc) -> Result<Conv2d> {
     let (weight, bias) = folded_conv(p, conv, bn, desc)?;
     Conv2d::new_stored(gpu, desc, &weight, bias.as_deref(), MatmulCore::for_gpu(gpu), p.weight_storage())
-}
-
-/// In-memory tensors by key.
-#[derive(Clone, Debug, Default)]
-pub struct ParamMap {
-    tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
-}
-
-impl ParamMap {
-    pub fn new() -> ParamMap {
-        ParamMap::default()
-    }
-
-    /// Adds (or replaces) `key`; `data` must hold `shape`'s element count.
-    pub fn insert(&mut self, key: impl Into<String>, shape: &[usize], data: Vec<f32>) -> Result<()> {
-        let key = key.into();
-        if data.len() != shape.iter().product::<usize>() {
-            return Err(Error::Invalid(format!("`{key}`: {} values for shape {shape:?}", data.len())));
-        }
-        self.tensors.insert(key, (shape.to_vec(), data));
-        Ok(())
-    }
-
-    /// Adds `key` with values uniform in `[lo, hi)`.
-    pub fn random(&mut self, rng: &mut Rng, key: impl Into<String>, shape: &[usize], lo: f32, hi: f32) {
-        let data = rng.vec(shape.iter().product(), lo, hi);
-        self.tensors.insert(key.into(), (shape.to_vec(), data));
-    }
-
-    /// Adds a random BatchNorm of `c` channels at `prefix`: weight in [0.5, 1.5), bias and mean in
-    /// [-0.3, 0.3), variance in [0.5, 2).
-    pub fn random_bn(&mut self, rng: &mut Rng, prefix: &str, c: usize) {
-        self.random(rng, format!("{prefix}.weight"), &[c], 0.5, 1.5);
-        self.random(rng, format!("{prefix}.bias"), &[c], -0.3, 0.3);
-        self.random(rng, format!("{prefix}.running_mean"), &[c], -0.3, 0.3);
-        self.random(rng, format!("{prefix}.running_var"), &[c], 0.5, 2.0);
-    }
-
-    /// Adds a Linear or convolution weight of `shape` (output first) uniform in ±1/sqrt(fan_in) (the
-    /// PyTorch default range, so activations keep their scale through deep stacks), and a bias.
-    pub fn random_layer(&mut self, rng: &mut Rng, prefix: &str, shape: &[usize], bias: bool) {
-        let bound = 1.0 / (shape[1..].iter().product::<usize>() as f32).sqrt();
-        self.random(rng, format!("{prefix}.weight"), shape, -bound, bound);
-        if bias {
-            self.random(rng, format!("{prefix}.bias"), &shape[..1], -bound, bound);
-        }
-    }
-
-    pub fn len(&self) -> usize {
-        self.tensors.len()
-    }
-    pub fn is_empty(&self) -> bool {
-        self.tensors.is_empty()
-    }
-}
-
-impl Params for ParamMap {
-    fn tensor(&self, key: &str) -> Result<(&[usize], &[f32])> {
-        let (s, d) = self.tensors.get(key).ok_or_else(|| Error::Invalid(format!("params: no tensor `{key}`")))?;
-        Ok((s, d))
-    }
-    fn contains(&self, key: &str) -> bool {
-        self.tensors.contains_key(key)
-    }
 }

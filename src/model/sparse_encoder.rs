@@ -16,6 +16,7 @@ use crate::ops::elementwise::Act;
 use crate::ops::matmul::{Epilogue, ResidualAt};
 use crate::ops::sparse_conv::{NeighbourMap, SparseConv3d, SparseConvDesc};
 use crate::ops::{Count, Passes};
+use crate::types::voxelize::VoxelizeDesc;
 
 const BN_EPS: f32 = 1e-3;
 
@@ -327,5 +328,23 @@ impl SparseEncoder {
     /// One u32 per strided map: output sites dropped past its capacity (all 0 in a sound frame).
     pub fn dropped(&self) -> Vec<Tensor> {
         self.maps.iter().filter(|m| !m.desc().subm).map(|m| m.dropped()).collect()
+    }
+}
+
+// The voxelizer's descriptor is plain data (below the model); reading it from a config is the model's.
+impl VoxelizeDesc {
+    /// The LiDAR voxelizer of a model config.
+    pub fn from_config(config: &Config) -> VoxelizeDesc {
+        let l = &config.lidar;
+        let r = l.point_cloud_range;
+        VoxelizeDesc {
+            range_min: [r[0] as f32, r[1] as f32, r[2] as f32],
+            range_max: [r[3] as f32, r[4] as f32, r[5] as f32],
+            voxel_size: [l.voxel_size[0] as f32, l.voxel_size[1] as f32, l.voxel_size[2] as f32],
+            grid_xyz: config.derived.lidar_grid_xyz,
+            features: l.point_features,
+            max_points_per_voxel: l.max_points_per_voxel,
+            max_voxels: l.max_voxels,
+        }
     }
 }

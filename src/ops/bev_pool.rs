@@ -4,12 +4,13 @@
 //! frame one dispatch turns the context channels-last (`shaders/bev_pool_context.wgsl`, so a point's
 //! channels are read as vec4s) and one sums `depth_prob * context` over each cell's interval.
 
+use super::check_f32;
 use super::matmul::idx;
-use super::{check_f32, run_check, Check};
 use crate::calib::{inverse3, mul3, CameraCalib, Mat3};
 use crate::error::{shape_err, Error, Result};
 use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{bev_pool as reference, rig::random_rig, Rng, Tol};
+pub use crate::types::bev_pool::{BevGrid, BevPoolDesc};
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "bev_pool", parts: &[include_str!("../../shaders/bev_pool.wgsl")] };
 pub const CONTEXT_SHADER: Shader =
@@ -27,62 +28,6 @@ shader_params! {
 
 /// Most channel quads one thread accumulates (the shader's accumulator array): 32 channels.
 pub const MAX_QUADS_PER_THREAD: usize = 8;
-
-/// The BEV grid, `(lower, upper, step)` per axis (`camera.bev_grid`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BevGrid {
-    pub x: [f64; 3],
-    pub y: [f64; 3],
-    pub z: [f64; 3],
-}
-
-impl BevGrid {
-    /// Cells per axis `[X, Y, Z]`: `(upper - lower) / step`, rounded.
-    pub fn size(&self) -> [usize; 3] {
-        [self.x, self.y, self.z].map(|a| ((a[1] - a[0]) / a[2]).round().max(0.0) as usize)
-    }
-}
-
-/// Sizes of a lift-splat.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BevPoolDesc {
-    /// Network input `[H_in, W_in]`.
-    pub input_hw: [usize; 2],
-    /// Camera feature map `[h, w]`.
-    pub feature_hw: [usize; 2],
-    /// `(d0, d1, step)` of `camera.depth_bins`.
-    pub depth_bins: [f64; 3],
-    pub grid: BevGrid,
-    /// Context channels `C`.
-    pub channels: usize,
-}
-
-impl BevPoolDesc {
-    /// `D = len(arange(d0, d1, step)) = ceil((d1 - d0) / step)`.
-    pub fn depth_count(&self) -> usize {
-        let [d0, d1, s] = self.depth_bins;
-        ((d1 - d0) / s).ceil().max(0.0) as usize
-    }
-
-    fn validate(&self) -> Result<()> {
-        const OP: &str = "bev_pool";
-        let [d0, d1, s] = self.depth_bins;
-        let axes = [self.grid.x, self.grid.y, self.grid.z];
-        if !(s > 0.0 && d1 > d0 && d0.is_finite() && d1.is_finite())
-            || axes.iter().any(|a| !(a[2] > 0.0 && a[1] > a[0] && a[0].is_finite() && a[1].is_finite()))
-        {
-            return Err(Error::Invalid(format!("{OP}: bad depth bins or grid in {self:?}")));
-        }
-        let [gx, gy, gz] = self.grid.size();
-        if self.input_hw.contains(&0) || self.feature_hw.contains(&0) || self.channels == 0 || gx * gy == 0 {
-            return shape_err(OP, format!("empty size in {self:?}"));
-        }
-        if gz != 1 {
-            return shape_err(OP, format!("the z axis must have one cell, {self:?} gives {gz}"));
-        }
-        Ok(())
-    }
-}
 
 /// float32 `torch.linspace(start, end, n)[i]`: `start + i*step` for the first half, `end - (n-1-i)*step`
 /// for the rest, `step = (end - start) / (n - 1)` in float32.
@@ -328,27 +273,4 @@ impl BevPool {
 /// against a float64 reference: the GEMM's dot-product bound for `n` terms.
 pub fn tolerance(max_interval: usize) -> Tol {
     super::gemm::tolerance(max_interval)
-}
-
-/// Three random cameras, 12 depth bins, 10x16 features, 6 channels into a 24x20 grid.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(41);
-    let desc = BevPoolDesc {
-        input_hw: [80, 128],
-        feature_hw: [10, 16],
-        depth_bins: [1.0, 25.0, 2.0],
-        grid: BevGrid { x: [-24.0, 24.0, 2.0], y: [-20.0, 20.0, 2.0], z: [-3.0, 5.0, 8.0] },
-        channels: 6,
-    };
-    let cams = random_rig(&mut rng, 3, desc.input_hw);
-    let pool = BevPool::new(gpu, &cams, &desc)?;
-    let depth = rng.vec(pool.depth_shape().iter().product(), 0.0, 1.0);
-    let ctx = rng.vec(pool.context_shape().iter().product(), -1.0, 1.0);
-    let (dt, ct) = (gpu.upload(&depth, &pool.depth_shape())?, gpu.upload(&ctx, &pool.context_shape())?);
-    let out = gpu.zeros(&pool.out_shape(), DType::F32)?;
-    let k = pool.kernels(gpu, &dt, &ct, &out)?;
-    let want = reference::bev_pool(&cams, &desc, &depth, &ctx);
-    let tol = tolerance(pool.max_interval());
-    let what = format!("bev_pool 3x12x10x16 -> 6x20x24 ({} points)", pool.kept_points());
-    run_check(gpu, &what, &k.all(), &out, &want, tol)
 }

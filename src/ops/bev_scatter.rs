@@ -10,10 +10,10 @@
 
 use super::matmul::idx;
 use super::scan::{CountSource, Passes};
-use super::{check_f32, run_check, Check, Count};
+use super::{check_f32, Count};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
-use crate::reference::{bev_scatter as reference, Rng, Tol};
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "bev_scatter", parts: &[include_str!("../../shaders/bev_scatter.wgsl")] };
 
@@ -142,17 +142,3 @@ impl BevScatter {
 
 /// Data moves unchanged.
 pub const TOL: Tol = Tol { abs: 0.0, rel: 0.0 };
-
-/// 5000 random rows of 24 channels on a 100x90 grid (some duplicates, some off the grid).
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (n, c, hw) = (5000, 24, [100, 90]);
-    let mut rng = Rng::new(81);
-    let coords = reference::random_coords(&mut rng, n, hw);
-    let rows = rng.vec(n * c, -1.0, 1.0);
-    let s = BevScatter::new(gpu, c, hw, n)?;
-    let (rt, ct) = (gpu.upload(&rows, &[n, c])?, gpu.upload(&coords, &[n, 4])?);
-    let dense = gpu.zeros(&[c, hw[0], hw[1]], DType::F32)?;
-    let passes = s.kernels(gpu, &rt, &ct, Count::Host(n), &dense)?;
-    let want = reference::bev_scatter(&rows, &coords, n, c, hw);
-    run_check(gpu, "bev_scatter [5000, 24] -> [24, 100, 90]", &passes.kernels(), &dense, &want.dense, TOL)
-}

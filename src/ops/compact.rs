@@ -7,10 +7,9 @@
 
 use super::scan::WORKGROUP_SCAN_SUBGROUP;
 use super::scan::{check_distinct, check_len, check_u32, pipeline, CountSource, Job, Scan, BLOCK, WORKGROUP_SCAN};
-use super::{run_check_u32, Check, Count, Passes};
+use super::{Count, Passes};
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Shader, Tensor};
-use crate::reference::{compact as reference, Rng};
 
 const SCAN_WGSL: &str = include_str!("../../shaders/scan.wgsl");
 const COMPACT_WGSL: &str = include_str!("../../shaders/compact.wgsl");
@@ -77,21 +76,4 @@ impl Compact {
         list.push(gpu.kernel("compact.down0", pl, &p, &tensors, count.grid(gpu, 1, 1, BLOCK)?)?);
         count.finish(gpu, list)
     }
-}
-
-/// Compaction of random values with about a third of the flags set, against the reference.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let n = 200_003;
-    let mut rng = Rng::new(12);
-    let flags: Vec<u32> = (0..n).map(|_| (rng.below(3) == 0) as u32 * rng.below(5) as u32).collect();
-    let values: Vec<u32> = (0..n).map(|_| rng.next_u64() as u32).collect();
-    let compact = Compact::new(gpu, n)?;
-    let (ft, vt) = (gpu.upload(&flags, &[n])?, gpu.upload(&values, &[n])?);
-    let want = reference::compact(&flags, Some(&values));
-    let (out, kept) = (gpu.zeros(&[n], DType::U32)?, gpu.zeros(&[1], DType::U32)?);
-    let passes = compact.kernels(gpu, &ft, Some(&vt), &out, &kept, Count::Host(n))?;
-    let out = out.view(0, &[want.len()])?;
-    let mut expect = want.clone();
-    expect.push(want.len() as u32);
-    run_check_u32(gpu, "compact [200003]", &passes.kernels(), &[&out, &kept], &expect)
 }

@@ -5,14 +5,15 @@
 //! run `shaders/conv2d_row3.wgsl` (input loads shared by the 3 horizontal taps), and 1x1 convolutions
 //! with stride 1 and no padding run as a plain GEMM (`ops::gemm`, B read as vec4s).
 
+use super::check_nonempty;
 use super::gemm::{gemm, ChannelAxis, GemmDesc};
 use super::matmul::{
     epilogue_kernel, exact_div, idx, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage, EPILOGUE, PACKED,
 };
-use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Shader, Tensor, ACTIVATION};
-use crate::reference::{conv2d as reference, Rng, Tol};
+pub use crate::types::conv2d::Conv2dDesc;
+use crate::types::Tol;
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv2d", "../../shaders/conv2d.wgsl");
 pub const DIRECT_SHADER: Shader = Shader {
@@ -56,65 +57,6 @@ shader_params! {
 /// at 180x180, 2304 terms) its idle tile rows cost ~10x less than the direct kernel's scalar loop
 /// (README "Measured").
 const DIRECT_BELOW: usize = 16;
-
-/// The geometry of a convolution (PyTorch's `Conv2d` arguments; `[height, width]` pairs).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Conv2dDesc {
-    pub cin: usize,
-    pub cout: usize,
-    pub kernel: [usize; 2],
-    pub stride: [usize; 2],
-    pub padding: [usize; 2],
-    pub dilation: [usize; 2],
-    pub groups: usize,
-}
-
-impl Conv2dDesc {
-    /// A `k x k` convolution with stride `s`, padding `pad`, no dilation, one group.
-    pub fn square(cin: usize, cout: usize, k: usize, s: usize, pad: usize) -> Conv2dDesc {
-        Conv2dDesc { cin, cout, kernel: [k, k], stride: [s, s], padding: [pad, pad], dilation: [1, 1], groups: 1 }
-    }
-
-    /// Output `(height, width)` for an input of `(h, w)`, as PyTorch computes it.
-    pub fn out_size(&self, h: usize, w: usize) -> Result<(usize, usize)> {
-        let o = |i: usize, a: usize| -> Option<usize> {
-            let span = self.dilation[a] * (self.kernel[a] - 1) + 1;
-            (i + 2 * self.padding[a]).checked_sub(span).map(|r| r / self.stride[a] + 1)
-        };
-        match (o(h, 0), o(w, 1)) {
-            (Some(ho), Some(wo)) if ho > 0 && wo > 0 => Ok((ho, wo)),
-            _ => shape_err("conv2d", format!("input {h}x{w} is smaller than the kernel window of {self:?}")),
-        }
-    }
-
-    /// Kernel 3 wide, stride 1, padding 1, dilation 1 along x: what `conv2d_row3.wgsl` computes.
-    fn is_row3(&self) -> bool {
-        self.kernel[1] == 3 && self.stride[1] == 1 && self.padding[1] == 1 && self.dilation[1] == 1
-    }
-
-    /// 1x1, stride 1, no padding, one group, input channels a multiple of 4: a plain GEMM
-    /// `out [cout, h*w] = w [cout, cin] * x [cin, h*w]` on the implicit GEMM's weight layout (kp = cin).
-    fn is_pointwise(&self) -> bool {
-        self.kernel == [1, 1]
-            && self.stride == [1, 1]
-            && self.padding == [0, 0]
-            && self.groups == 1
-            && self.cin.is_multiple_of(4)
-    }
-
-    fn validate(&self) -> Result<()> {
-        let ok = self.groups > 0
-            && self.cin.is_multiple_of(self.groups)
-            && self.cout.is_multiple_of(self.groups)
-            && self.cin > 0
-            && self.cout > 0
-            && self.kernel.iter().chain(&self.stride).chain(&self.dilation).all(|&v| v > 0);
-        if !ok {
-            return shape_err("conv2d", format!("invalid geometry {self:?}"));
-        }
-        Ok(())
-    }
-}
 
 /// How the weight is stored on the GPU.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -341,36 +283,4 @@ impl Conv2d {
 /// Tolerance of a convolution whose dot products have `k` terms of inputs in [-1, 1] (as the GEMM's).
 pub fn tolerance(k: usize) -> Tol {
     super::gemm::tolerance(k)
-}
-
-/// A 3x3 convolution 32 -> 48 on 40x36 with bias and ReLU, and a depthwise 3x3.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(12);
-    let (h, w) = (40, 36);
-    let d = Conv2dDesc::square(32, 48, 3, 1, 1);
-    let x = rng.vec(32 * h * w, -1.0, 1.0);
-    let wt = rng.vec(48 * 32 * 9, -1.0, 1.0);
-    let b = rng.vec(48, -1.0, 1.0);
-    let conv = Conv2d::new(gpu, d, &wt, Some(&b))?;
-    let xt = gpu.upload(&x, &[32, h, w])?;
-    let out = gpu.zeros(&[48, h, w], DType::F32)?;
-    let k = conv.kernel(gpu, &xt, &out, &Epilogue::act(super::elementwise::Act::Relu))?;
-    let want: Vec<f32> = reference::conv2d(&d, &x, h, w, &wt, Some(&b)).into_iter().map(|v| v.max(0.0)).collect();
-    run_check(gpu, &format!("conv2d 3x3 32->48 {h}x{w} bias+relu"), &[&k], &out, &want, tolerance(32 * 9))
-}
-
-/// A depthwise 3x3 on 64 channels of 40x36 with bias (the direct kernel, `conv2d_direct.wgsl`).
-pub fn self_check_depthwise(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(17);
-    let (c, h, w) = (64, 40, 36);
-    let d = Conv2dDesc { groups: c, ..Conv2dDesc::square(c, c, 3, 1, 1) };
-    let x = rng.vec(c * h * w, -1.0, 1.0);
-    let wt = rng.vec(c * 9, -1.0, 1.0);
-    let b = rng.vec(c, -1.0, 1.0);
-    let conv = Conv2d::new(gpu, d, &wt, Some(&b))?;
-    let xt = gpu.upload(&x, &[c, h, w])?;
-    let out = gpu.zeros(&[c, h, w], DType::F32)?;
-    let k = conv.kernel(gpu, &xt, &out, &Epilogue::default())?;
-    let want = reference::conv2d(&d, &x, h, w, &wt, Some(&b));
-    run_check(gpu, &format!("conv2d depthwise 3x3 {c} {h}x{w} bias"), &[&k], &out, &want, tolerance(9))
 }

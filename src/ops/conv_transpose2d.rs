@@ -1,13 +1,12 @@
 //! ConvTranspose2d with kernel = stride and no padding (the BEV decoders), as a GEMM on the matmul
 //! cores (`shaders/conv_transpose2d.wgsl`) with the fused epilogue.
 
+use super::check_nonempty;
 use super::matmul::{
     exact_div, idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage,
 };
-use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Tensor};
-use crate::reference::{conv_transpose2d as reference, Rng};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv_transpose2d", "../../shaders/conv_transpose2d.wgsl");
 
@@ -140,20 +139,4 @@ impl ConvTranspose2d {
         .kernel(gpu, &self.weight, x, out, &epi)
         .map(|kernel| kernel.with_flops(Flops::Fixed(2 * (self.cout * s * s * h * w * self.cin) as u64)))
     }
-}
-
-/// A 64 -> 32 stride-2 deconvolution of a 23x20 map with ReLU.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (cin, cout, s, h, w) = (64, 32, 2, 23, 20);
-    let mut rng = Rng::new(13);
-    let x = rng.vec(cin * h * w, -1.0, 1.0);
-    let wt = rng.vec(cin * cout * s * s, -1.0, 1.0);
-    let b = rng.vec(cout, -1.0, 1.0);
-    let deconv = ConvTranspose2d::new(gpu, cin, cout, s, &wt, Some(&b))?;
-    let xt = gpu.upload(&x, &[cin, h, w])?;
-    let out = gpu.zeros(&[cout, h * s, w * s], DType::F32)?;
-    let k = deconv.kernel(gpu, &xt, &out, &Epilogue::act(super::elementwise::Act::Relu))?;
-    let want: Vec<f32> =
-        reference::conv_transpose2d(&x, cin, h, w, &wt, cout, s, Some(&b)).into_iter().map(|v| v.max(0.0)).collect();
-    run_check(gpu, "conv_transpose2d 64->32 s2 23x20 bias+relu", &[&k], &out, &want, super::gemm::tolerance(cin))
 }

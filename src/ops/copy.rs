@@ -3,10 +3,9 @@
 //! Producers mostly write straight into views of a concatenation ([`Tensor::view`]); these kernels
 //! are the fallback. Elements move as 4-byte words: f32, u32 and i32 tensors alike (not f16).
 
-use super::{check_nonempty, run_check, Check};
+use super::check_nonempty;
 use crate::error::{shape_err, Result};
-use crate::gpu::{shader_params, DType, Element, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{copy as reference, Rng, Tol};
+use crate::gpu::{shader_params, Element, Gpu, Kernel, Shader, Tensor};
 
 pub const SHADER: Shader = Shader { name: "copy", parts: &[include_str!("../../shaders/copy.wgsl")] };
 
@@ -146,20 +145,4 @@ pub fn fill<T: Element>(gpu: &Gpu, dst: &Tensor, value: T) -> Result<Kernel> {
     let params = Params { n: n as u32, dst_off: dst.offset() as u32, value: bits, ..bytemuck::Zeroable::zeroed() };
     let pipeline = gpu.pipeline(&SHADER, "fill", &[])?;
     gpu.kernel("fill", pipeline, &params, &[dst], gpu.grid(n.div_ceil(256) as u64)?)
-}
-
-/// The depth net's input concat: [256, 28, 50] and [64, 28, 50] into [320, 28, 50].
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(16);
-    let (hw, ca, cb) = ([28, 50], 256, 64);
-    let a = rng.vec(ca * hw[0] * hw[1], -1.0, 1.0);
-    let b = rng.vec(cb * hw[0] * hw[1], -1.0, 1.0);
-    let (at, bt) = (gpu.upload(&a, &[ca, hw[0], hw[1]])?, gpu.upload(&b, &[cb, hw[0], hw[1]])?);
-    let dst = gpu.zeros(&[ca + cb, hw[0], hw[1]], DType::F32)?;
-    let ks = concat(gpu, &[&at, &bt], &dst, 0)?;
-    let mut want = vec![0.0; dst.numel()];
-    reference::copy_into(&a, &[ca, hw[0], hw[1]], &mut want, &[ca + cb, hw[0], hw[1]], 0, 0);
-    reference::copy_into(&b, &[cb, hw[0], hw[1]], &mut want, &[ca + cb, hw[0], hw[1]], 0, ca);
-    let ks: Vec<&Kernel> = ks.iter().collect();
-    run_check(gpu, "concat [256|64,28,50]", &ks, &dst, &want, Tol { abs: 0.0, rel: 0.0 })
 }

@@ -16,10 +16,10 @@
 //! point `half + 0.5 + wo*stride` (normalised by the padded width), which is the same position
 //! shifted by `pad`, and zero padding makes both read the same values.
 
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{dcnv3 as reference, Rng, Tol};
+use crate::gpu::{shader_params, Flops, Gpu, Kernel, Shader, Tensor};
+pub use crate::types::dcnv3::Dcnv3;
 
 const SRC: &str = include_str!("../../shaders/dcnv3.wgsl");
 /// One channel per element: any channels per group.
@@ -52,54 +52,6 @@ shader_params! {
         pub off_stride: u32,
         pub mask_stride: u32,
         pub n: u32,
-    }
-}
-
-/// Shape parameters of a DCNv3 layer (square kernel, as InternImage builds it).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Dcnv3 {
-    pub kernel: usize,
-    pub stride: usize,
-    pub pad: usize,
-    pub dilation: usize,
-    pub groups: usize,
-    pub offset_scale: f32,
-    /// The mask tensor holds logits: softmax over each group's `K*K` values inside the kernel
-    /// (the original applies `F.softmax(mask, -1)` before the core). False: already normalised.
-    pub softmax_mask: bool,
-    /// Elements per thread (4-channel vectors on the vec4 path, else channels), 1..=4; `None` = 4, the
-    /// fastest measured on lavapipe. A group's elements are spread evenly over `ceil(elems / this)`
-    /// threads; each reads the group's offsets and masks once.
-    pub elems_per_thread: Option<usize>,
-}
-
-impl Dcnv3 {
-    /// The model's configuration: 3x3, stride 1, pad 1, dilation 1, offset scale 1, normalised masks.
-    pub fn model(groups: usize) -> Dcnv3 {
-        Dcnv3 {
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-            dilation: 1,
-            groups,
-            offset_scale: 1.0,
-            softmax_mask: false,
-            elems_per_thread: None,
-        }
-    }
-    /// Kernel points per group, `K*K`.
-    pub fn points(&self) -> usize {
-        self.kernel * self.kernel
-    }
-    /// Output size for an `h x w` input: `(h + 2*pad - (dilation*(K-1) + 1)) / stride + 1`, or
-    /// `None` when the dilated kernel does not fit (or a parameter is zero).
-    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
-        if self.kernel == 0 || self.stride == 0 || self.dilation == 0 {
-            return None;
-        }
-        let span = self.dilation * (self.kernel - 1) + 1;
-        let f = |n: usize| (n + 2 * self.pad).checked_sub(span).map(|d| d / self.stride + 1);
-        Some((f(h)?, f(w)?))
     }
 }
 
@@ -234,30 +186,4 @@ pub fn bytes_moved(cfg: &Dcnv3, h: usize, w: usize, c: usize) -> u64 {
     let (ho, wo) = cfg.out_size(h, w).unwrap_or((0, 0));
     let gp = cfg.groups * cfg.points();
     ((h * w * c + ho * wo * (3 * gp + c)) * 4) as u64
-}
-
-/// Random inputs for tests, self-check and benches: `v` in [-1, 1), offsets in `[-spread, spread)`,
-/// masks softmax-normalised per group from logits in [-2, 2) (like the model's).
-pub fn random_inputs(cfg: &Dcnv3, h: usize, w: usize, c: usize, spread: f32, seed: u64) -> [Vec<f32>; 3] {
-    let mut rng = Rng::new(seed);
-    let (ho, wo) = cfg.out_size(h, w).unwrap_or((0, 0));
-    let gp = cfg.groups * cfg.points();
-    let v = rng.vec(h * w * c, -1.0, 1.0);
-    let offset = rng.vec(ho * wo * gp * 2, -spread, spread);
-    let logits = rng.vec(ho * wo * gp, -2.0, 2.0);
-    [v, offset, reference::softmax_groups(&logits, cfg.points())]
-}
-
-/// The model's layer (G 4, 3x3) on a 24x24x64 map with offsets up to 3 px (some samples outside).
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let cfg = Dcnv3::model(4);
-    let (h, w, c) = (24, 24, 64);
-    let [v, offset, mask] = random_inputs(&cfg, h, w, c, 3.0, 11);
-    let vt = gpu.upload(&v, &[h, w, c])?;
-    let ot = gpu.upload(&offset, &[h, w, 2 * 4 * 9])?;
-    let mt = gpu.upload(&mask, &[h, w, 4 * 9])?;
-    let out = gpu.zeros(&[h, w, c], DType::F32)?;
-    let k = dcnv3(gpu, &cfg, &vt, &ot, &mt, &out)?;
-    let want = reference::dcnv3(&cfg, &v, [h, w, c], &offset, &mask);
-    run_check(gpu, "dcnv3 3x3 G4 [24,24,64]", &[&k], &out, &want, Tol { abs: 1e-5, rel: 1e-5 })
 }

@@ -1,12 +1,12 @@
 //! LiDAR depth maps per camera (ARCHITECTURE.md §1, `shaders/depth_map.wgsl`): all input points
 //! projected into every camera's input image, each pixel keeping its nearest depth in `[d0, d1)`.
 
+use super::check_f32;
 use super::matmul::idx;
-use super::{check_f32, run_check, Check};
 use crate::calib::{inverse_affine, CameraCalib};
 use crate::error::{shape_err, Error, Result};
 use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{depth_map as reference, rig::random_rig, Rng, Tol};
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "depth_map", parts: &[include_str!("../../shaders/depth_map.wgsl")] };
 
@@ -161,17 +161,3 @@ impl DepthMap {
 /// a kept depth is `P_row2 · (p, 1)` in float32, whose terms reach |P|·|p| ≈ 60 for points at 60 m, so it
 /// differs from the float64 reference by a few ulp of 60 (≈ 1e-5) plus the final rounding.
 pub const TOL: Tol = Tol { abs: 3e-5, rel: 2e-6 };
-
-/// Two random cameras and 4000 points kept away from pixel edges and depth bounds.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(31);
-    let (hw, depth) = ([48, 80], [1.0, 30.0]);
-    let cams = random_rig(&mut rng, 2, hw);
-    let points = reference::random_points(&mut rng, &cams, hw, depth, 4000, 5);
-    let dm = DepthMap::new(&cams, hw, depth)?;
-    let pt = gpu.upload(&points, &[points.len() / 5, 5])?;
-    let out = gpu.zeros(&dm.out_shape(), DType::F32)?;
-    let k = dm.kernels(gpu, &pt, None, &out)?;
-    let want = reference::depth_map(&cams, hw, depth, &points, 5);
-    run_check(gpu, &format!("depth_map 2x{}x{} {} points", hw[0], hw[1], points.len() / 5), &k.all(), &out, &want, TOL)
-}

@@ -4,10 +4,10 @@
 //! by a one-hot at a random bin or by a random normalised distribution. The frame's seed is read from
 //! a 2-word u32 tensor, so one prepared kernel serves every frame (write the seed, run).
 
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{depth_noise as reference, Rng, Tol};
+pub use crate::types::depth_noise::DepthNoiseMode;
 
 pub const SHADER: Shader = Shader { name: "depth_noise", parts: &[include_str!("../../shaders/depth_noise.wgsl")] };
 const OP: &str = "depth_noise";
@@ -17,15 +17,6 @@ shader_params! {
     /// `depth_noise.wgsl`'s uniform: pixels (cameras x plane), depth bins, the plane, prob's offset, the
     /// [`DepthNoiseMode`] and the corruption threshold on the hashed pixel.
     pub struct Params { pub pixels: u32, pub depth: u32, pub plane: u32, pub off: u32, pub mode: u32, pub threshold: u32 }
-}
-
-/// What a corrupted pixel's distribution becomes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DepthNoiseMode {
-    /// 1 at one uniformly random bin, 0 elsewhere.
-    OneHot = 0,
-    /// Independent uniform values in (0, 1] per bin, divided by their sum.
-    Random = 1,
 }
 
 /// The shader's threshold on 24 random bits for a corrupted share `fraction` in [0, 1].
@@ -66,25 +57,4 @@ pub fn depth_noise(gpu: &Gpu, prob: &Tensor, seed: &Tensor, mode: DepthNoiseMode
     };
     let pipeline = gpu.pipeline(&SHADER, "main", &[])?;
     gpu.kernel(format!("{OP}.{mode:?}"), pipeline, &params, &[seed, prob], gpu.grid((pixels as u64).div_ceil(WG))?)
-}
-
-/// Both modes on a [2, 118, 14, 25] softmax output, half the pixels corrupted.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(41);
-    let shape = [2, 118, 14, 25];
-    let prob = rng.vec(shape.iter().product(), 0.0, 1.0);
-    let seed_words = [0x1234_5678, 0x9abc_def0];
-    let seed = gpu.upload(&seed_words, &[2])?;
-    let mut want = prob.clone();
-    reference::depth_noise(&mut want, shape, seed_words, DepthNoiseMode::OneHot, 0.5)?;
-    reference::depth_noise(&mut want, shape, seed_words, DepthNoiseMode::Random, 0.5)?;
-    let t = gpu.upload(&prob, &shape)?;
-    let ks = [
-        depth_noise(gpu, &t, &seed, DepthNoiseMode::OneHot, 0.5)?,
-        depth_noise(gpu, &t, &seed, DepthNoiseMode::Random, 0.5)?,
-    ];
-    // Idempotent (a corrupted pixel's values depend on the seed and the pixel only), so the check's
-    // repeated runs give the same result.
-    let tol = Tol { abs: 1e-7, rel: 2e-5 };
-    run_check(gpu, "depth_noise one-hot + random, half of [2,118,14,25]", &[&ks[0], &ks[1]], &t, &want, tol)
 }

@@ -1,10 +1,9 @@
 //! Element-wise maps and binary ops with a fused activation (`shaders/elementwise.wgsl`).
 
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::DType;
 use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor, ACTIVATION};
-use crate::reference::{elementwise as reference, Rng, Tol};
+pub use crate::types::act::{Act, BinaryOp};
 
 pub const SHADER: Shader =
     Shader { name: "elementwise", parts: &[ACTIVATION, include_str!("../../shaders/elementwise.wgsl")] };
@@ -12,36 +11,6 @@ pub const SHADER: Shader =
 shader_params! {
     /// `elementwise.wgsl`'s uniform: `n` elements, the offsets, and b's broadcast (`b[(i / b_inner) % b_len]`).
     pub struct Params { pub n: u32, pub a_off: u32, pub b_off: u32, pub out_off: u32, pub b_inner: u32, pub b_len: u32 }
-}
-
-/// Activation codes shared by every shader with an activation epilogue (`shaders/activation.wgsl`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Act {
-    None = 0,
-    Relu = 1,
-    /// Exact (erf) GELU.
-    Gelu = 2,
-    Silu = 3,
-    Sigmoid = 4,
-    /// PyTorch's softplus (linear above 20).
-    Softplus = 5,
-    Exp = 6,
-}
-
-impl Act {
-    pub const ALL: [Act; 7] = [Act::None, Act::Relu, Act::Gelu, Act::Silu, Act::Sigmoid, Act::Softplus, Act::Exp];
-    /// The override constant value.
-    pub fn code(self) -> f64 {
-        self as u32 as f64
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BinaryOp {
-    /// `a` alone (a unary map).
-    Left = 0,
-    Add = 1,
-    Mul = 2,
 }
 
 /// `out = act(x)`. Tensors must not alias.
@@ -90,17 +59,4 @@ fn launch(gpu: &Gpu, op: BinaryOp, act: Act, a: &Tensor, b: &Tensor, b_inner: us
         b_len: b.numel() as u32,
     };
     gpu.kernel(format!("{OP}.{op:?}.{act:?}"), pipeline, &params, &[a, b, out], gpu.grid(n.div_ceil(256) as u64)?)
-}
-
-/// GELU and a broadcast add on random input against the reference.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(7);
-    let (c, hw) = (64, 1000);
-    let a = rng.vec(c * hw, -4.0, 4.0);
-    let b = rng.vec(c, -1.0, 1.0);
-    let (at, bt) = (gpu.upload(&a, &[c, hw])?, gpu.upload(&b, &[c])?);
-    let out = gpu.zeros(&[c, hw], DType::F32)?;
-    let k = binary(gpu, BinaryOp::Add, Act::Gelu, &at, &bt, hw, &out)?;
-    let want = reference::elementwise(BinaryOp::Add, Act::Gelu, &a, &b, hw);
-    run_check(gpu, "elementwise add+gelu [64,1000]", &[&k], &out, &want, Tol { abs: 2e-6, rel: 2e-6 })
 }

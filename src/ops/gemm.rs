@@ -1,10 +1,10 @@
 //! GEMM and Linear (`shaders/gemm.wgsl` on either matmul core) with the fused epilogue.
 
+use super::check_nonempty;
 use super::matmul::{idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage};
-use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Tensor};
-use crate::reference::{gemm as reference, Rng, Tol};
+use crate::gpu::{shader_params, Flops, Gpu, Kernel, Tensor};
+use crate::types::Tol;
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("gemm", "../../shaders/gemm.wgsl");
 
@@ -188,23 +188,4 @@ impl Linear {
 /// sqrt(K) * eps * sqrt(K) = K * 6e-8; we allow five times that (plus 1e-6 for tiny K).
 pub fn tolerance(k: usize) -> Tol {
     Tol { abs: 1e-6 + 3e-7 * k as f32, rel: 1e-5 }
-}
-
-/// A 256 x 192 x 320 product with bias and ReLU on the chosen core.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (m, n, k) = (256, 192, 320);
-    let mut rng = Rng::new(11);
-    let a = rng.vec(m * k, -1.0, 1.0);
-    let b = rng.vec(k * n, -1.0, 1.0);
-    let bias = rng.vec(n, -1.0, 1.0);
-    let (at, bt, biast) = (gpu.upload(&a, &[m, k])?, gpu.upload(&b, &[k, n])?, gpu.upload(&bias, &[n])?);
-    let out = gpu.zeros(&[m, n], DType::F32)?;
-    let epi = Epilogue::act(super::elementwise::Act::Relu).with_bias(&biast);
-    let kern = gemm(gpu, &at, &bt, &out, &GemmDesc::default(), &epi)?;
-    let mut want = reference::matmul(&a, &b, m, n, k, false, false);
-    for (i, v) in want.iter_mut().enumerate() {
-        *v = (*v + bias[i % n]).max(0.0);
-    }
-    let core = MatmulCore::for_gpu(gpu);
-    run_check(gpu, &format!("gemm {m}x{n}x{k} bias+relu ({core:?})"), &[&kern], &out, &want, tolerance(k))
 }

@@ -11,10 +11,8 @@
 //! voxel, so keys are distinct and any sort, stable or not, gives the same permutation.
 
 use super::matmul::idx;
-use super::{run_check_u32, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{hilbert as reference, Rng};
 
 pub const SHADER: Shader = Shader { name: "hilbert", parts: &[include_str!("../../shaders/hilbert.wgsl")] };
 
@@ -60,18 +58,4 @@ pub fn hilbert(gpu: &Gpu, coords: &Tensor, rank: u32, count: usize, keys: &Tenso
         Params { n: idx(OP, count)?, coords_off: idx(OP, coords.offset())?, keys_off: idx(OP, keys.offset())?, rank };
     let pipeline = gpu.pipeline(&SHADER, "main", &[])?;
     gpu.kernel(format!("{OP}.r{rank}"), pipeline, &params, &[coords, keys], gpu.grid(count.div_ceil(256) as u64)?)
-}
-
-/// 5000 random voxels of the model's 180 x 180 BEV grid at rank 8, exactly.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (n, width) = (5000, 180);
-    let rank = rank_for(width);
-    let mut rng = Rng::new(21);
-    let coords: Vec<i32> =
-        (0..n).flat_map(|_| [0, 0, rng.below(width as u64) as i32, rng.below(width as u64) as i32]).collect();
-    let ct = gpu.upload(&coords, &[n, 4])?;
-    let keys = gpu.zeros(&[n], DType::U32)?;
-    let k = hilbert(gpu, &ct, rank, n, &keys)?;
-    let want: Vec<u32> = coords.chunks(4).map(|c| reference::hilbert_index(c[2], c[3], rank)).collect();
-    run_check_u32(gpu, &format!("hilbert keys rank {rank} [{n}]"), &[&k], &[&keys], &want)
 }

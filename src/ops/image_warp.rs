@@ -9,13 +9,13 @@
 //! The float64 parts (inverse map, `rint` at 1/1024 px) are precomputed on the host per output row
 //! and column, since WGSL has no float64; the shader adds two integers per coordinate.
 
+use super::check_f32;
 use super::matmul::idx;
-use super::{check_f32, run_check, Check};
 use crate::calib::Mat3;
 use crate::error::{shape_err, Error, Result};
-use crate::frame::RgbImage;
 use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{image_warp as reference, Rng};
+use crate::types::RgbImage;
+use crate::types::Rng;
 
 pub const SHADER: Shader = Shader { name: "image_warp", parts: &[include_str!("../../shaders/image_warp.wgsl")] };
 
@@ -201,19 +201,4 @@ impl ImageWarp {
 /// A random RGB image.
 pub fn random_image(rng: &mut Rng, hw: [usize; 2]) -> RgbImage {
     RgbImage { width: hw[1], height: hw[0], data: (0..hw[0] * hw[1] * 3).map(|_| rng.below(256) as u8).collect() }
-}
-
-/// Two random 37x53 images through the tiny config's kind of warp (scale 0.54, crop): exact.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(61);
-    let (src_hw, out_hw) = ([37, 53], [17, 26]);
-    let m = [[0.54, 0.0, -1.0], [0.0, 0.54, -2.0]];
-    let images = [random_image(&mut rng, src_hw), random_image(&mut rng, src_hw)];
-    let warp = ImageWarp::new(gpu, 2, src_hw, out_hw, &m)?;
-    warp.upload(gpu, &[&images[0], &images[1]])?;
-    let out = gpu.zeros(&warp.out_shape(), DType::F32)?;
-    let k = warp.kernel(gpu, &out)?;
-    let want: Vec<f32> = images.iter().flat_map(|im| reference::warp_affine(&im.data, src_hw, &m, out_hw)).collect();
-    let exact = crate::reference::Tol { abs: 0.0, rel: 0.0 };
-    run_check(gpu, "image_warp 2x53x37 -> 26x17", &[&k], &out, &want, exact)
 }

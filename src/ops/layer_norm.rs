@@ -2,10 +2,9 @@
 
 use super::elementwise::Act;
 use super::rows::{check_norm_output, RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
-use crate::reference::{layer_norm as reference, Rng, Tol};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 
 const SRC: &str = include_str!("../../shaders/layer_norm.wgsl");
 /// Team reductions with subgroup operations.
@@ -74,19 +73,4 @@ pub fn layer_norm(
     };
     let label = format!("{OP}.{act:?}[team {} x {}, {iters} rows]", plan.team, plan.per);
     gpu.kernel(label, pipeline, &params, &[x, weight, bias, out], plan.grid_iters(gpu, rows, iters)?)
-}
-
-/// The DCN guide's LayerNorm + GELU on [2000, 256] rows.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(12);
-    let (rows, c) = (2000, 256);
-    let x = rng.vec(rows * c, -3.0, 5.0);
-    let w = rng.vec(c, 0.5, 1.5);
-    let b = rng.vec(c, -0.5, 0.5);
-    let xt = gpu.upload(&x, &[rows, c])?;
-    let (wt, bt) = (gpu.upload(&w, &[c])?, gpu.upload(&b, &[c])?);
-    let out = gpu.zeros(&[rows, c], DType::F32)?;
-    let k = layer_norm(gpu, &xt, &wt, &bt, 1e-6, Act::Gelu, &out)?;
-    let want = reference::layer_norm(&x, c, &w, &b, 1e-6, Act::Gelu);
-    run_check(gpu, "layer_norm+gelu [2000,256]", &[&k], &out, &want, Tol { abs: 2e-6, rel: 2e-6 })
 }

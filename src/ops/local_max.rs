@@ -1,10 +1,10 @@
 //! The head's heatmap local-maximum suppression (ARCHITECTURE.md §6.2, `shaders/local_max.wgsl`).
 
 use super::matmul::idx;
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{local_max as reference, Rng, Tol};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor};
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "local_max", parts: &[include_str!("../../shaders/local_max.wgsl")] };
 
@@ -71,15 +71,3 @@ pub fn local_max(gpu: &Gpu, heat: &Tensor, skip: &[usize], out: &Tensor) -> Resu
 
 /// Comparisons and copies only: the result is exact.
 pub const TOL: Tol = Tol { abs: 0.0, rel: 0.0 };
-
-/// A 10-class 60x50 map of coarse levels (many plateaus), classes 8 and 9 skipped.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(61);
-    let (k, y, x) = (10, 60, 50);
-    let heat: Vec<f32> = (0..k * y * x).map(|_| rng.below(6) as f32 / 5.0).collect();
-    let ht = gpu.upload(&heat, &[k, y, x])?;
-    let out = gpu.zeros(&[k, y, x], DType::F32)?;
-    let kern = local_max(gpu, &ht, &[8, 9], &out)?;
-    let want = reference::local_max(&heat, k, y, x, &[8, 9]);
-    run_check(gpu, "local_max 10x60x50 skip 8,9", &[&kern], &out, &want, TOL)
-}

@@ -8,6 +8,7 @@
 use super::elementwise::Act;
 use crate::error::{shape_err, Error, Result};
 use crate::gpu::{DType, Gpu, Kernel, Shader, ShaderParams, Tensor};
+pub use crate::types::params::WeightStorage;
 
 pub const EPILOGUE: &str = include_str!("../../shaders/matmul_epilogue.wgsl");
 pub const COMMON: &str = include_str!("../../shaders/matmul_common.wgsl");
@@ -149,18 +150,6 @@ macro_rules! matmul_shaders {
             ],
         }
     };
-}
-
-/// How a matrix-product operator (gemm/[`super::gemm::Linear`], conv2d, conv_transpose2d, sparse_conv) stores
-/// its weight on the GPU. Either way the kernels compute and accumulate in f32: f16 halves the weight's
-/// memory and the bytes its loads move, at the price of rounding each weight to 11 significant bits
-/// (relative error at most 2^-11 for values in the normal range of f16, |w| in [2^-14, 65504]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum WeightStorage {
-    #[default]
-    F32,
-    /// IEEE binary16, two per u32 word (`shaders/packed_weights.wgsl`); needs no SHADER_F16.
-    F16,
 }
 
 impl WeightStorage {

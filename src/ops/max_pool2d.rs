@@ -1,9 +1,8 @@
 //! 2-D max pooling, PyTorch semantics (`shaders/max_pool2d.wgsl`).
 
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{max_pool2d as reference, Rng, Tol};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor};
 
 pub const SHADER: Shader = Shader { name: "max_pool2d", parts: &[include_str!("../../shaders/max_pool2d.wgsl")] };
 
@@ -104,18 +103,4 @@ pub fn max_pool2d(gpu: &Gpu, x: &Tensor, pool: Pool2d, out: &Tensor) -> Result<K
         out_off: u(out.offset()),
     };
     gpu.kernel(format!("{OP}.{kh}x{kw}/{sh}"), pipeline, &params, &[x, out], gpu.grid(n.div_ceil(256) as u64)?)
-}
-
-/// The ResNet stem pooling on [64, 64, 176].
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(14);
-    let (c, h, w) = (64, 64, 176);
-    let x = rng.vec(c * h * w, -4.0, 4.0);
-    let xt = gpu.upload(&x, &[c, h, w])?;
-    let pool = Pool2d::RESNET_STEM;
-    let [ho, wo] = pool.output_size([h, w])?;
-    let out = gpu.zeros(&[c, ho, wo], DType::F32)?;
-    let k = max_pool2d(gpu, &xt, pool, &out)?;
-    let want = reference::max_pool2d(&x, [c, h, w], pool.kernel, pool.stride, pool.padding);
-    run_check(gpu, "max_pool2d 3x3/2 pad 1 [64,64,176]", &[&k], &out, &want, Tol { abs: 0.0, rel: 0.0 })
 }

@@ -1,7 +1,7 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
-pub mod batch_norm;
+pub use crate::types::batch_norm;
 pub mod bev_pool;
 pub mod bev_scatter;
 pub mod box_decode;
@@ -42,8 +42,7 @@ mod rows;
 pub use scan::{Count, Passes};
 
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, ParamsLayout, Shader, ShaderParams, Tensor};
-use crate::reference::{compare, Tol};
+use crate::gpu::{DType, ParamsLayout, Shader, ShaderParams, Tensor};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 // One push per shader: additions from parallel branches merge line by line.
@@ -158,73 +157,6 @@ pub fn shader_params() -> Vec<(Shader, Vec<ParamsLayout>)> {
     v
 }
 
-/// One operator run once on random input against its CPU reference (`bevdilation devices`).
-#[derive(Clone, Debug)]
-pub struct Check {
-    pub op: String,
-    pub passed: bool,
-    pub max_abs_err: f32,
-    pub tol: Tol,
-    /// GPU time of the operator's kernels (timestamp queries, or wall clock without them).
-    pub gpu_ms: f64,
-}
-
-/// Every operator's self-check, in the order `bevdilation devices` prints them.
-pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![
-        elementwise::self_check,
-        gemm::self_check,
-        conv2d::self_check,
-        conv2d::self_check_depthwise,
-        conv_transpose2d::self_check,
-        max_pool2d::self_check,
-        upsample_nearest::self_check,
-        copy::self_check,
-        softmax::self_check,
-        layer_norm::self_check,
-        rms_norm::self_check,
-        scan::self_check,
-        compact::self_check,
-        radix_sort::self_check,
-        hash_table::self_check,
-        causal_conv1d::self_check,
-        selective_scan::self_check,
-        dcnv3::self_check,
-        hilbert::self_check,
-        svdb_seq::self_check,
-        permute::self_check,
-        image_warp::self_check,
-        depth_map::self_check,
-        depth_noise::self_check,
-        bev_pool::self_check,
-        point_sample::self_check,
-        box_decode::self_check,
-        local_max::self_check,
-        sparse_conv::self_check,
-        sparse_conv::self_check_strided,
-        voxelize::self_check,
-        bev_scatter::self_check,
-        svdb_dilate::self_check,
-        top_k::self_check,
-    ]
-}
-
-/// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.
-pub fn run_check(gpu: &Gpu, op: &str, kernels: &[&Kernel], out: &Tensor, want: &[f32], tol: Tol) -> Result<Check> {
-    // The first run compiles the shaders (drivers JIT at first dispatch); time the second.
-    gpu.run(kernels)?;
-    let times = gpu.run_profiled(kernels)?;
-    let got: Vec<f32> = gpu.download(out)?;
-    let worst = compare(&got, want, tol).map_err(crate::Error::Invalid)?;
-    Ok(Check {
-        op: op.to_string(),
-        passed: worst.ratio <= 1.0,
-        max_abs_err: worst.max_abs_err,
-        tol,
-        gpu_ms: times.iter().map(|t| t.ms).sum(),
-    })
-}
-
 pub(crate) fn check_f32(op: &'static str, ts: &[&Tensor]) -> Result<()> {
     for t in ts {
         if t.dtype() != DType::F32 {
@@ -242,26 +174,4 @@ pub(crate) fn check_nonempty(op: &'static str, ts: &[&Tensor]) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// Like [`run_check`] for exact u32 results: the downloads of `outs`, concatenated, must equal `want`.
-/// `max_abs_err` is the largest difference (as f32), the tolerance zero.
-pub(crate) fn run_check_u32(gpu: &Gpu, op: &str, kernels: &[&Kernel], outs: &[&Tensor], want: &[u32]) -> Result<Check> {
-    gpu.run(kernels)?;
-    let times = gpu.run_profiled(kernels)?;
-    let mut got: Vec<u32> = Vec::new();
-    for t in outs {
-        got.extend(gpu.download::<u32>(t)?);
-    }
-    if got.len() != want.len() {
-        return Err(crate::Error::Invalid(format!("{op}: {} results, the reference has {}", got.len(), want.len())));
-    }
-    let worst = got.iter().zip(want).map(|(&g, &w)| g.abs_diff(w)).max().unwrap_or(0);
-    Ok(Check {
-        op: op.to_string(),
-        passed: worst == 0,
-        max_abs_err: worst as f32,
-        tol: Tol { abs: 0.0, rel: 0.0 },
-        gpu_ms: times.iter().map(|t| t.ms).sum(),
-    })
 }

@@ -1,12 +1,12 @@
 //! Image feature per 3-D point (ARCHITECTURE.md §6.4, `shaders/point_sample.wgsl`): each point picks
 //! the camera that sees it nearest the principal column and samples that camera's feature map bilinearly.
 
+use super::check_f32;
 use super::matmul::idx;
-use super::{check_f32, run_check, Check};
 use crate::calib::{inverse_affine, CameraCalib};
 use crate::error::{shape_err, Error, Result};
 use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{point_sample as reference, rig::random_rig, Rng, Tol};
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "point_sample", parts: &[include_str!("../../shaders/point_sample.wgsl")] };
 
@@ -146,20 +146,3 @@ impl PointSample {
 /// cells ≈ 1e-4); bilinear values of features in [-1, 1] change by at most 2 per cell, so 2e-4 absolute
 /// (plus the 4-term weighted sum's few ulp).
 pub const TOL: Tol = Tol { abs: 3e-4, rel: 1e-5 };
-
-/// A random 3-camera rig, 300 points around it, 12 channels of 12x20 features.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(51);
-    let input_hw = [96, 160];
-    let cams = random_rig(&mut rng, 3, input_hw);
-    let (c, h, w) = (12, 12, 20);
-    let points = reference::random_points(&mut rng, &cams, 8.0, 300);
-    let feats = rng.vec(3 * c * h * w, -1.0, 1.0);
-    let ps = PointSample::new(&cams, 8.0)?;
-    let (pt, ft) = (gpu.upload(&points, &[300, 3])?, gpu.upload(&feats, &[3, c, h, w])?);
-    let out = gpu.zeros(&[300, c], DType::F32)?;
-    let cam_out = gpu.zeros(&[300], DType::U32)?;
-    let k = ps.kernel(gpu, &pt, &ft, SampleLayout::PointsChannels, &out, &cam_out)?;
-    let want = reference::point_sample(&cams, 8.0, &points, &feats, [3, c, h, w]).features;
-    run_check(gpu, "point_sample 300 points 3x12x12x20", &[&k], &out, &want, TOL)
-}

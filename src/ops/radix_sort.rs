@@ -16,10 +16,9 @@
 
 use super::scan::{check_distinct, check_len, check_u32, pipeline, CountSource, Job, Scan};
 use super::scan::{WORKGROUP_SCAN, WORKGROUP_SCAN_SUBGROUP};
-use super::{run_check_u32, Check, Count, Passes};
+use super::{Count, Passes};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{radix_sort as reference, Rng};
 
 const RADIX_WGSL: &str = include_str!("../../shaders/radix_sort.wgsl");
 pub const SHADER: Shader = Shader { name: "radix_sort", parts: &[WORKGROUP_SCAN_SUBGROUP, RADIX_WGSL] };
@@ -206,18 +205,4 @@ impl RadixSort {
         }
         count.finish(gpu, list)
     }
-}
-
-/// 100k random pairs sorted on all 32 bits, against a stable CPU sort.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let n = 100_003;
-    let mut rng = Rng::new(13);
-    let keys: Vec<u32> = (0..n).map(|_| rng.next_u64() as u32).collect();
-    let values: Vec<u32> = (0..n as u32).collect();
-    let sort = RadixSort::new(gpu, n, 32)?;
-    let (kt, vt) = (gpu.upload(&keys, &[n])?, gpu.upload(&values, &[n])?);
-    let passes = sort.kernels(gpu, &kt, &vt, Count::Host(n))?;
-    let (mut want, want_vals) = reference::sort_pairs(&keys, &values, 32);
-    want.extend(want_vals);
-    run_check_u32(gpu, "radix_sort [100003] 32 bits", &passes.kernels(), &[&kt, &vt], &want)
 }

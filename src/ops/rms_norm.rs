@@ -1,10 +1,9 @@
 //! RMSNorm over the last dimension, as mamba-ssm (`shaders/rms_norm.wgsl`).
 
 use super::rows::{check_norm_output, RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{rms_norm as reference, Rng, Tol};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor};
 
 const SRC: &str = include_str!("../../shaders/rms_norm.wgsl");
 /// Team reductions with subgroup operations.
@@ -47,18 +46,4 @@ pub fn rms_norm(gpu: &Gpu, x: &Tensor, weight: &Tensor, eps: f32, out: &Tensor) 
     };
     let label = format!("{OP}[team {} x {}, {iters} rows]", plan.team, plan.per);
     gpu.kernel(label, pipeline, &params, &[x, weight, out], plan.grid_iters(gpu, rows, iters)?)
-}
-
-/// A Mamba block's RMSNorm (eps 1e-5) on [2000, 128] rows.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(13);
-    let (rows, c) = (2000, 128);
-    let x = rng.vec(rows * c, -3.0, 3.0);
-    let w = rng.vec(c, 0.5, 1.5);
-    let xt = gpu.upload(&x, &[rows, c])?;
-    let wt = gpu.upload(&w, &[c])?;
-    let out = gpu.zeros(&[rows, c], DType::F32)?;
-    let k = rms_norm(gpu, &xt, &wt, 1e-5, &out)?;
-    let want = reference::rms_norm(&x, c, &w, 1e-5);
-    run_check(gpu, "rms_norm [2000,128]", &[&k], &out, &want, Tol { abs: 1e-6, rel: 2e-6 })
 }

@@ -8,10 +8,8 @@
 
 use std::cell::RefCell;
 
-use super::{run_check_u32, Check};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Gpu, Grid, Kernel, Shader, Tensor};
-use crate::reference::{scan as reference, Rng};
 
 /// Workgroup-wide scans on subgroup operations (prelude; `override SG`).
 pub const WORKGROUP_SCAN_SUBGROUP: &str = include_str!("../../shaders/workgroup_scan_subgroup.wgsl");
@@ -387,17 +385,4 @@ pub(crate) fn check_distinct(op: &'static str, ts: &[(&str, &Tensor)]) -> Result
         }
     }
     Ok(())
-}
-
-/// A two-level scan of random values against the reference.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let n = 300_001;
-    let mut rng = Rng::new(11);
-    let x: Vec<u32> = (0..n).map(|_| rng.below(1000) as u32).collect();
-    let scan = Scan::new(gpu, n)?;
-    let (xt, out, total) = (gpu.upload(&x, &[n])?, gpu.zeros(&[n], DType::U32)?, gpu.zeros(&[1], DType::U32)?);
-    let passes = scan.kernels(gpu, &xt, &out, &total, Count::Host(n))?;
-    let (mut want, sum) = reference::exclusive_scan(&x);
-    want.push(sum);
-    run_check_u32(gpu, "scan [300001]", &passes.kernels(), &[&out, &total], &want)
 }

@@ -7,10 +7,9 @@
 use std::ops::Range;
 
 use super::rows::{RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{softmax as reference, Rng, Tol};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor};
 
 const SRC: &str = include_str!("../../shaders/softmax.wgsl");
 /// Team reductions with subgroup operations.
@@ -92,16 +91,4 @@ pub fn softmax_range(gpu: &Gpu, x: &Tensor, axis: usize, range: Range<usize>, ou
         let pipeline = gpu.pipeline(&SHADER_PORTABLE, "columns", &[("WG", WG as f64)])?;
         gpu.kernel(format!("{OP}.columns"), pipeline, &params, &[x, out], gpu.grid(lines.div_ceil(WG) as u64)?)
     }
-}
-
-/// The depth-net softmax: the first 118 of 150 channels of a [150, 28, 50] map.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(11);
-    let (c, d, h, w) = (150, 118, 28, 50);
-    let x = rng.vec(c * h * w, -8.0, 8.0);
-    let xt = gpu.upload(&x, &[c, h, w])?;
-    let out = gpu.zeros(&[d, h, w], DType::F32)?;
-    let k = softmax_range(gpu, &xt, 0, 0..d, &out)?;
-    let want = reference::softmax(&x, [1, c, h * w], 0..d);
-    run_check(gpu, "softmax channels 0..118 of [150,28,50]", &[&k], &out, &want, Tol { abs: 1e-7, rel: 1e-5 })
 }

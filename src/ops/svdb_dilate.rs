@@ -22,10 +22,11 @@
 use super::compact::Compact;
 use super::matmul::idx;
 use super::scan::{CountSource, Passes};
-use super::{check_f32, Check, Count};
+use super::{check_f32, Count};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
-use crate::reference::{svdb_dilate as reference, Rng, Tol};
+pub use crate::types::svdb_dilate::DilateStats;
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "svdb_dilate", parts: &[include_str!("../../shaders/svdb_dilate.wgsl")] };
 
@@ -48,21 +49,6 @@ shader_params! {
         pub _p0: u32,
         pub _p1: u32,
     }
-}
-
-/// The counters of one dilation.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct DilateStats {
-    /// Voxels after the dilation (at most the capacity).
-    pub voxels: u32,
-    /// Foreground cells that had no voxel (the original's `num_added`, before any capacity cut).
-    pub added: u32,
-    /// Foreground cells.
-    pub foreground: u32,
-    /// New voxels that did not fit the capacity.
-    pub over_capacity: u32,
-    /// Existing voxels off the `b = 0, z = 0` BEV plane (ignored for the occupancy).
-    pub off_grid: u32,
 }
 
 /// A prepared dilation over a `[Y, X]` BEV of voxels of `channels` features, buffers of `capacity` rows.
@@ -221,20 +207,3 @@ pub fn logit_bound(threshold: f32) -> f32 {
 
 /// Comparisons and copies only.
 pub const TOL: Tol = Tol { abs: 0.0, rel: 0.0 };
-
-/// A 120x100 BEV with 3000 voxels of 32 channels, logits in [-3, 3], against the CPU twin.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (hw, c, cap, n) = ([120, 100], 32, 12000, 3000);
-    let mut rng = Rng::new(91);
-    let (coords, feats, logits, add) = reference::random_case(&mut rng, hw, c, cap, n);
-    let d = SvdbDilate::new(gpu, c, hw, cap, 0.4)?;
-    let (ct, ft) = (gpu.upload(&coords, &[cap, 4])?, gpu.upload(&feats, &[cap, c])?);
-    let (lt, at) = (gpu.upload(&logits, &hw)?, gpu.upload(&add, &[c])?);
-    let passes = d.kernels(gpu, &lt, &ct, &ft, Count::Host(n), &at)?;
-    let want = reference::svdb_dilate(&logits, hw, &coords, &feats, n, cap, &add, 0.4);
-    let mut check =
-        super::run_check(gpu, "svdb_dilate 120x100, 3000 voxels", &passes.kernels(), &ft, &want.features, TOL)?;
-    // Both runs (run_check times a second one) start from the same 3000 voxels: the same result.
-    check.passed &= gpu.download::<i32>(&ct)? == want.coords;
-    Ok(check)
-}

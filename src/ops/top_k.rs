@@ -16,10 +16,9 @@ use super::compact::Compact;
 use super::matmul::idx;
 use super::radix_sort::RadixSort;
 use super::scan::{CountSource, Passes};
-use super::{check_f32, run_check_u32, Check, Count};
+use super::{check_f32, Count};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
-use crate::reference::{top_k as reference, Rng};
 
 pub const SHADER: Shader = Shader { name: "top_k", parts: &[include_str!("../../shaders/top_k.wgsl")] };
 
@@ -160,17 +159,4 @@ impl TopK {
         let gather = gpu.kernel("top_k.gather", pl("gather")?, &p, &tensors, gpu.grid(self.k.div_ceil(256) as u64)?)?;
         Ok(Passes::chain(vec![front, compact, cands, sort, Passes::new(vec![gather], vec![ct])]))
     }
-}
-
-/// The head's proposals at nuScenes size: top 200 of 10x180x180 scores with many ties.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (n, k) = (324_000, 200);
-    let mut rng = Rng::new(101);
-    let scores: Vec<f32> = (0..n).map(|_| rng.below(5000) as f32 / 5000.0).collect();
-    let top = TopK::new(gpu, n, k)?;
-    let st = gpu.upload(&scores, &[n])?;
-    let (it, vt) = (gpu.zeros(&[k], DType::U32)?, gpu.zeros(&[k], DType::F32)?);
-    let passes = top.kernels(gpu, &st, Count::Host(n), &it, &vt)?;
-    let (want, _) = reference::top_k(&scores, k);
-    run_check_u32(gpu, "top_k 200 of [324000]", &passes.kernels(), &[&it], &want)
 }

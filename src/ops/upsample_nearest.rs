@@ -1,10 +1,9 @@
 //! Nearest resize to a given size, PyTorch `F.interpolate(mode='nearest', size=...)`, with a fused
 //! add (`shaders/upsample_nearest.wgsl`).
 
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{upsample_nearest as reference, Rng, Tol};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor};
 
 pub const SHADER: Shader =
     Shader { name: "upsample_nearest", parts: &[include_str!("../../shaders/upsample_nearest.wgsl")] };
@@ -78,20 +77,4 @@ fn launch(gpu: &Gpu, x: &Tensor, add: Option<&Tensor>, out: &Tensor, mode: u32) 
     let pipeline = gpu.pipeline(&SHADER, "main", &[("MODE", mode as f64)])?;
     let label = format!("{OP}.{}", ["plain", "add", "accumulate"][mode as usize]);
     gpu.kernel(label, pipeline, &params, &[x, add.unwrap_or(x), out], gpu.grid(n.div_ceil(256) as u64)?)
-}
-
-/// An FPN top-down step: [64, 8, 22] upsampled to [64, 16, 44] plus a lateral.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(15);
-    let (c, hi, wi, ho, wo) = (64, 8, 22, 16, 44);
-    let x = rng.vec(c * hi * wi, -2.0, 2.0);
-    let lat = rng.vec(c * ho * wo, -2.0, 2.0);
-    let xt = gpu.upload(&x, &[c, hi, wi])?;
-    let latt = gpu.upload(&lat, &[c, ho, wo])?;
-    let out = gpu.zeros(&[c, ho, wo], DType::F32)?;
-    let k = upsample_nearest(gpu, &xt, Some(&latt), &out)?;
-    let up = reference::upsample_nearest(&x, [c, hi, wi], [ho, wo]);
-    let want: Vec<f32> = up.iter().zip(&lat).map(|(u, l)| u + l).collect();
-    // One f32 addition, the same on both sides.
-    run_check(gpu, "upsample_nearest+add [64,8,22]->[64,16,44]", &[&k], &out, &want, Tol { abs: 0.0, rel: 0.0 })
 }

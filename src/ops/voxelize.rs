@@ -19,11 +19,10 @@
 use super::matmul::idx;
 use super::radix_sort::RadixSort;
 use super::scan::{CountSource, Passes};
-use super::{compact::Compact, Check, Count};
+use super::{compact::Compact, Count};
 use crate::error::{shape_err, Result};
 use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
-use crate::model::config::Config;
-use crate::reference::{voxelize as reference, Rng};
+pub use crate::types::voxelize::{VoxelStats, VoxelizeDesc, STATS};
 
 pub const SHADER: Shader = Shader { name: "voxelize", parts: &[include_str!("../../shaders/voxelize.wgsl")] };
 
@@ -48,83 +47,6 @@ shader_params! {
         pub range_min: [f32; 4],
         pub range_max: [f32; 4],
         pub voxel_size: [f32; 4],
-    }
-}
-/// Counters in [`Voxelize::stats`] (the shader's STATS).
-pub const STATS: usize = 8;
-
-/// The voxelizer's parameters, f32 as the original computes them.
-#[derive(Clone, Debug, PartialEq)]
-pub struct VoxelizeDesc {
-    /// `point_cloud_range` min and max, `(x, y, z)`.
-    pub range_min: [f32; 3],
-    pub range_max: [f32; 3],
-    pub voxel_size: [f32; 3],
-    /// Grid size `(Gx, Gy, Gz)`.
-    pub grid_xyz: [usize; 3],
-    /// Features per point (x, y, z first).
-    pub features: usize,
-    pub max_points_per_voxel: usize,
-    pub max_voxels: usize,
-}
-
-impl VoxelizeDesc {
-    /// The LiDAR voxelizer of a model config.
-    pub fn from_config(config: &Config) -> VoxelizeDesc {
-        let l = &config.lidar;
-        let r = l.point_cloud_range;
-        VoxelizeDesc {
-            range_min: [r[0] as f32, r[1] as f32, r[2] as f32],
-            range_max: [r[3] as f32, r[4] as f32, r[5] as f32],
-            voxel_size: [l.voxel_size[0] as f32, l.voxel_size[1] as f32, l.voxel_size[2] as f32],
-            grid_xyz: config.derived.lidar_grid_xyz,
-            features: l.point_features,
-            max_points_per_voxel: l.max_points_per_voxel,
-            max_voxels: l.max_voxels,
-        }
-    }
-
-    /// Grid cells `Gx * Gy * Gz` (also the invalid key).
-    pub fn cells(&self) -> usize {
-        self.grid_xyz.iter().product()
-    }
-}
-
-/// What one voxelization saw. Nothing is dropped silently: every point and voxel that does not make it
-/// into the output is in one of these counts.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct VoxelStats {
-    /// Voxels written (`min(distinct_voxels, max_voxels)`), the device count of later passes.
-    pub voxels: u32,
-    /// Points inside the range (and the grid), including those of dropped voxels.
-    pub points_in_range: u32,
-    /// Points with a NaN or infinite value in any feature (dropped).
-    pub non_finite: u32,
-    /// Finite points outside the open range or the grid (dropped).
-    pub outside_range: u32,
-    /// Voxels beyond `max_voxels` in order of first appearance (dropped).
-    pub voxels_over_capacity: u32,
-    /// Points of those dropped voxels.
-    pub points_in_dropped_voxels: u32,
-    /// Points of kept voxels beyond their first `max_points_per_voxel` (not in the mean).
-    pub points_over_max_per_voxel: u32,
-    /// Distinct voxels of the in-range points.
-    pub distinct_voxels: u32,
-}
-
-impl VoxelStats {
-    /// From the [`STATS`] words of [`Voxelize::stats`].
-    pub fn from_words(w: &[u32]) -> VoxelStats {
-        VoxelStats {
-            voxels: w[0],
-            points_in_range: w[1],
-            non_finite: w[2],
-            outside_range: w[3],
-            voxels_over_capacity: w[4],
-            points_in_dropped_voxels: w[5],
-            points_over_max_per_voxel: w[6],
-            distinct_voxels: w[7],
-        }
     }
 }
 
@@ -313,37 +235,4 @@ impl Voxelize {
         let finish = Passes::new(vec![finish], vec![]);
         Ok(Passes::chain(vec![front, sort_keys, heads, compact, firsts, sort_first, voxels, finish]))
     }
-}
-
-/// 20k random points (a tenth outside the range, some non-finite) on a 64x64x8 grid, against the CPU
-/// voxelizer: coordinates, point counts and counters exactly, features within [`reference::TOL`].
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let desc = VoxelizeDesc {
-        range_min: [-8.0, -8.0, -2.0],
-        range_max: [8.0, 8.0, 2.0],
-        voxel_size: [0.25, 0.25, 0.5],
-        grid_xyz: [64, 64, 8],
-        features: 5,
-        max_points_per_voxel: 4,
-        max_voxels: 6000,
-    };
-    let n = 20_000;
-    let pts = reference::random_points(&mut Rng::new(71), n, &desc);
-    let vox = Voxelize::new(gpu, &desc, n)?;
-    let pt = gpu.upload(&pts, &[n, desc.features])?;
-    let passes = vox.kernels(gpu, &pt, Count::Host(n))?;
-    let want = reference::voxelize(&pts, &desc);
-    let mut check = super::run_check(
-        gpu,
-        "voxelize [20000 points]",
-        &passes.kernels(),
-        vox.features(),
-        &want.features_padded(&desc),
-        reference::TOL,
-    )?;
-    let coords: Vec<i32> = gpu.download(vox.coords())?;
-    let num: Vec<u32> = gpu.download(vox.num_points())?;
-    let stats = vox.read_stats(gpu)?;
-    check.passed &= coords == want.coords_padded(&desc) && num == want.num_points_padded(&desc) && stats == want.stats;
-    Ok(check)
 }

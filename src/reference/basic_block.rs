@@ -4,8 +4,8 @@
 use super::batch_norm::batch_norm as bn_apply;
 use super::conv2d::conv2d;
 use crate::error::Result;
-use crate::model::params::{batch_norm, shaped, Params};
-use crate::ops::conv2d::Conv2dDesc;
+use crate::types::conv2d::Conv2dDesc;
+use crate::types::params::{batch_norm, shaped, Params};
 
 const BN_EPS: f32 = 1e-3;
 

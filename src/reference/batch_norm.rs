@@ -1,6 +1,6 @@
 //! CPU twin of eval-mode BatchNorm applied directly (the oracle for `ops::batch_norm`'s folding).
 
-use crate::ops::batch_norm::BatchNorm;
+use crate::types::batch_norm::BatchNorm;
 
 /// `(x - mean) / sqrt(var + eps) * weight + bias` on `x` laid out `[C, inner]`, in f64.
 pub fn batch_norm(x: &[f32], inner: usize, bn: &BatchNorm) -> Vec<f32> {

@@ -3,7 +3,7 @@
 
 use super::rig::{apply, invert, mat3, matmul};
 use crate::calib::CameraCalib;
-use crate::ops::bev_pool::BevPoolDesc;
+use crate::types::bev_pool::BevPoolDesc;
 
 /// PyTorch's float32 `linspace(start, end, n)`: element `i` is `start + i*step` below `n/2`,
 /// `end - (n-1-i)*step` from there, with `step = (end - start)/(n - 1)` in float32.

@@ -1,7 +1,7 @@
 //! CPU twin of `shaders/causal_conv1d.wgsl`: the direct causal depthwise convolution, in f64.
 
 use super::elementwise::activate;
-use crate::ops::elementwise::Act;
+use crate::types::act::Act;
 
 /// `out [l, d]`: `out[t,c] = act(bias[c] + sum_{j<k} w[c*k + j] * x[t-k+1+j, c])`, zero input before t = 0.
 /// `x` is `[l, d]` channels-last, `w` PyTorch's `[d, 1, k]`.

@@ -1,6 +1,6 @@
 //! CPU twin of conv2d: direct loops over PyTorch's layouts, f64 accumulation.
 
-use crate::ops::conv2d::Conv2dDesc;
+use crate::types::conv2d::Conv2dDesc;
 
 /// `conv(x [cin, h, w]) + bias` with `weight [cout, cin/groups, kh, kw]`; returns `[cout, ho, wo]`.
 pub fn conv2d(d: &Conv2dDesc, x: &[f32], h: usize, w: usize, weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {

@@ -5,7 +5,8 @@
 //! `grid_sample(mode=bilinear, padding_mode=zeros, align_corners=False)`, i.e. at pixel coordinate
 //! `location - 0.5` of the padded map, every corner outside it counting 0. f64 throughout.
 
-use crate::ops::dcnv3::Dcnv3;
+use crate::types::dcnv3::Dcnv3;
+use crate::types::Rng;
 
 /// Softmax over consecutive runs of `n` values (f64, max subtracted), as `F.softmax(mask, -1)` on
 /// `[.., G, K*K]`.
@@ -79,4 +80,16 @@ pub fn dcnv3(cfg: &Dcnv3, v: &[f32], [h, w, c]: [usize; 3], offset: &[f32], mask
         }
     }
     out
+}
+
+/// Random inputs for tests, self-check and benches: `v` in [-1, 1), offsets in `[-spread, spread)`,
+/// masks softmax-normalised per group from logits in [-2, 2) (like the model's).
+pub fn random_inputs(cfg: &Dcnv3, h: usize, w: usize, c: usize, spread: f32, seed: u64) -> [Vec<f32>; 3] {
+    let mut rng = Rng::new(seed);
+    let (ho, wo) = cfg.out_size(h, w).unwrap_or((0, 0));
+    let gp = cfg.groups * cfg.points();
+    let v = rng.vec(h * w * c, -1.0, 1.0);
+    let offset = rng.vec(ho * wo * gp * 2, -spread, spread);
+    let logits = rng.vec(ho * wo * gp, -2.0, 2.0);
+    [v, offset, softmax_groups(&logits, cfg.points())]
 }

@@ -3,7 +3,7 @@
 //! loops, the random rows normalised with a float64 sum.
 
 use crate::error::{Error, Result};
-use crate::ops::depth_noise::DepthNoiseMode;
+use crate::types::depth_noise::DepthNoiseMode;
 
 fn lowbias32(v: u32) -> u32 {
     let mut x = v;

@@ -1,6 +1,6 @@
 //! CPU twin of `shaders/elementwise.wgsl` and of the activation epilogue (f64 math, libm's erf).
 
-use crate::ops::elementwise::{Act, BinaryOp};
+use crate::types::act::{Act, BinaryOp};
 
 /// The activation in f64; GELU uses the exact erf, softplus PyTorch's threshold of 20.
 pub fn activate(x: f32, act: Act) -> f32 {

@@ -1,7 +1,7 @@
 //! CPU twin of `shaders/layer_norm.wgsl` (f64 statistics, two passes).
 
 use super::elementwise::activate;
-use crate::ops::elementwise::Act;
+use crate::types::act::Act;
 
 /// `act((x - mean) / sqrt(var + eps) * w + b)` per row of `c` values, the variance biased.
 pub fn layer_norm(x: &[f32], c: usize, w: &[f32], b: &[f32], eps: f32, act: Act) -> Vec<f32> {

@@ -8,8 +8,8 @@ use super::layer_norm::layer_norm;
 use super::permute::reverse;
 use super::rms_norm::rms_norm;
 use super::selective_scan::{selective_scan, ScanProblem};
-use crate::model::mamba::{BiMambaParams, MambaParams};
-use crate::ops::elementwise::{Act, BinaryOp};
+use crate::types::act::{Act, BinaryOp};
+use crate::types::mamba::{BiMambaParams, MambaParams};
 
 /// `x [l, in] Wᵀ` for a PyTorch `[out, in]` weight.
 fn linear(x: &[f32], w: &[f32], l: usize, out: usize, inp: usize) -> Vec<f32> {

@@ -11,10 +11,10 @@ use super::elementwise::activate;
 use super::gemm::matmul;
 use super::layer_norm::layer_norm;
 use crate::error::Result;
-use crate::model::params::{batch_norm, shaped, Params};
-use crate::ops::conv2d::Conv2dDesc;
-use crate::ops::dcnv3::Dcnv3;
-use crate::ops::elementwise::Act;
+use crate::types::act::Act;
+use crate::types::conv2d::Conv2dDesc;
+use crate::types::dcnv3::Dcnv3;
+use crate::types::params::{batch_norm, shaped, Params};
 
 const LN_EPS: f32 = 1e-6;
 

@@ -7,7 +7,7 @@ use super::batch_norm::batch_norm as bn_apply;
 use super::conv_transpose2d::conv_transpose2d;
 use super::mm_dcn::{basic_block_dcn, MmDcnOut};
 use crate::error::Result;
-use crate::model::params::{batch_norm, Params};
+use crate::types::params::{batch_norm, Params};
 
 const BN_EPS: f32 = 1e-3;
 

@@ -1,7 +1,7 @@
 //! CPU twin of the SVDB dilation (`ops::svdb_dilate`): the original's steps one after the other.
 
 use super::Rng;
-use crate::ops::svdb_dilate::DilateStats;
+use crate::types::svdb_dilate::DilateStats;
 
 /// The voxels after the dilation.
 #[derive(Clone, Debug)]

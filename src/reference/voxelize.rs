@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 
 use super::{Rng, Tol};
-use crate::ops::voxelize::{VoxelStats, VoxelizeDesc};
+use crate::types::voxelize::{VoxelStats, VoxelizeDesc};
 
 /// Means of at most a few f32 values: the GPU sums in f32, this in f64 (a few ulp apart), plus an
 /// absolute term for means that cancel to near zero (inputs are O(10)).

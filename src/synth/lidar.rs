@@ -15,7 +15,7 @@ use std::f64::consts::PI;
 
 use super::parallel_map;
 use super::scene::{RayBox, Scene, GROUND_Z};
-use crate::reference::Rng;
+use crate::types::Rng;
 
 /// LiDAR intensity of the ground (asphalt) at normal incidence.
 pub const GROUND_REFLECTIVITY: f64 = 8.0;

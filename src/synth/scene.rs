@@ -9,7 +9,7 @@ use std::f64::consts::PI;
 
 use crate::error::{Error, Result};
 use crate::model::config::Config;
-use crate::reference::Rng;
+use crate::types::Rng;
 
 /// Height of the ground plane in the ego frame.
 pub const GROUND_Z: f64 = 0.0;

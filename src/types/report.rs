@@ -7,8 +7,8 @@
 //! dropped silently: a frame with more points than the detector's `max_points` is an error, not a
 //! truncation, so it has no counter here.
 
-use crate::ops::svdb_dilate::DilateStats;
-use crate::ops::voxelize::{VoxelStats, STATS};
+use super::svdb_dilate::DilateStats;
+use super::voxelize::{VoxelStats, STATS};
 
 /// Words of the report before the encoder's per-map counters: voxelizer [`STATS`], then the encoder's
 /// BEV site count, then the dilation's five counters; the dropped-site counters follow.

@@ -4,16 +4,36 @@
 //! compaction of the kept boxes into one detections buffer (the frame's only readback).
 
 use super::matmul::idx;
-use super::{run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
-use crate::model::report::FrameReport;
-use crate::reference::box_decode::Geometry;
-use crate::reference::{Rng, Tol};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
+use crate::types::box_decode::Geometry;
+use crate::types::report::FrameReport;
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "box_decode", parts: &[include_str!("../../shaders/box_decode.wgsl")] };
 
 const OP: &str = "box_decode";
+
+shader_params! {
+    /// `box_decode.wgsl`'s uniform: proposals, classes, the BEV map and its geometry; `channels` is the gathered
+    /// map's (gather only).
+    pub struct Params {
+        pub n: u32,
+        pub ncls: u32,
+        pub nx: u32,
+        pub plane: u32,
+        pub scale_x: f32,
+        pub scale_y: f32,
+        pub voxel_x: f32,
+        pub voxel_y: f32,
+        pub min_x: f32,
+        pub min_y: f32,
+        pub channels: u32,
+        pub _p1: u32,
+        pub range_lo: [f32; 4],
+        pub range_hi: [f32; 4],
+    }
+}
 /// The most proposals (the top-k limit).
 pub const MAX_PROPOSALS: usize = super::top_k::MAX_K;
 /// Regression outputs per proposal: center 2, height 1, dim 3, rot 2, vel 2.
@@ -29,7 +49,7 @@ pub struct BoxDecode {
     pub n: usize,
     pub ncls: usize,
     pub geometry: Geometry,
-    params: Vec<u32>,
+    params: Params,
 }
 
 fn check(t: &Tensor, dtype: DType, shape: &[usize], what: &str) -> Result<()> {
@@ -57,14 +77,22 @@ impl BoxDecode {
             );
         }
         idx(OP, ncls * g.nx * g.ny)?;
-        let fb = |v: f32| v.to_bits();
-        let mut params = vec![n as u32, ncls as u32, g.nx as u32, (g.nx * g.ny) as u32];
-        params.extend([g.scale, g.scale, g.voxel[0], g.voxel[1], g.min[0], g.min[1]].map(fb));
-        params.extend([0, 0]);
-        for half in [&g.range[..3], &g.range[3..]] {
-            params.extend(half.iter().map(|&v| fb(v)));
-            params.push(0);
-        }
+        let params = Params {
+            n: n as u32,
+            ncls: ncls as u32,
+            nx: g.nx as u32,
+            plane: (g.nx * g.ny) as u32,
+            scale_x: g.scale,
+            scale_y: g.scale,
+            voxel_x: g.voxel[0],
+            voxel_y: g.voxel[1],
+            min_x: g.min[0],
+            min_y: g.min[1],
+            channels: 0,
+            _p1: 0,
+            range_lo: [g.range[0], g.range[1], g.range[2], 0.0],
+            range_hi: [g.range[3], g.range[4], g.range[5], 0.0],
+        };
         Ok(BoxDecode { n, ncls, geometry, params })
     }
 
@@ -99,8 +127,7 @@ impl BoxDecode {
         check(prop, DType::U32, &[2, self.n], "prop")?;
         check(map, DType::F32, &[c, self.geometry.ny, self.geometry.nx], "map")?;
         check(out, DType::F32, &[self.n, c], "out")?;
-        let mut params = self.params.clone();
-        params[10] = idx(OP, c)?;
+        let params = Params { channels: idx(OP, c)?, ..self.params };
         let pipeline = gpu.pipeline(&SHADER, "gather", &[])?;
         let threads = idx(OP, self.n * c)? as usize;
         gpu.kernel(
@@ -189,36 +216,3 @@ impl Detections {
 
 /// World coordinates of tens of metres may be contracted into FMAs on the GPU: 1e-5 relative.
 pub const TOL: Tol = Tol { abs: 1e-6, rel: 1e-5 };
-
-/// 200 proposals of 10 classes on a 32x24 map: split, then the sampling points (the decoded box
-/// centres) against the CPU twin. The box decoding itself is checked in `tests/head.rs`.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (n, ncls, nx, ny) = (200, 10, 32, 24);
-    let plane = nx * ny;
-    let geometry = Geometry {
-        nx,
-        ny,
-        scale: 8.0,
-        voxel: [0.2, 0.2],
-        min: [-25.6, -19.2],
-        range: [-20.0, -20.0, -5.0, 20.0, 20.0, 5.0],
-    };
-    let bd = BoxDecode::new(n, ncls, geometry)?;
-    let mut rng = Rng::new(71);
-    // Distinct flat indices: a stride coprime to the heatmap size.
-    let top: Vec<u32> = (0..n).map(|i| ((i * 7919 + 13) % (ncls * plane)) as u32).collect();
-    let reg = rng.vec(n * REG, -1.5, 1.5);
-    let (top_t, reg_t) = (gpu.upload(&top, &[n])?, gpu.upload(&reg, &[n, REG])?);
-    let prop = gpu.zeros(&[2, n], DType::U32)?;
-    let onehot = gpu.zeros(&[n, ncls], DType::F32)?;
-    let points = gpu.zeros(&[n, 3], DType::F32)?;
-    let split = bd.split(gpu, &top_t, &prop, &onehot)?;
-    let pts = bd.points(gpu, &prop, &reg_t, &points)?;
-    let want: Vec<f32> = (0..n)
-        .flat_map(|i| {
-            let (x, y) = geometry.world(reg[i * REG], reg[i * REG + 1], top[i] as usize % plane);
-            [x, y, reg[i * REG + 2]]
-        })
-        .collect();
-    run_check(gpu, "box_decode 200 proposals 10x24x32", &[&split, &pts], &points, &want, TOL)
-}

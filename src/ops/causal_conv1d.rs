@@ -4,15 +4,28 @@
 
 use super::elementwise::Act;
 use super::seq::{LenBuffer, MatView, SeqLen};
-use super::{run_check, Check};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
-use crate::reference::{causal_conv1d as reference, Rng, Tol};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 
 pub const SHADER: Shader =
     Shader { name: "causal_conv1d", parts: &[ACTIVATION, include_str!("../../shaders/causal_conv1d.wgsl")] };
 
 const OP: &str = "causal_conv1d";
+
+shader_params! {
+    /// `causal_conv1d.wgsl`'s uniform: the sequence capacity, channels, and the views' offsets and row strides.
+    pub struct Params {
+        pub l_max: u32,
+        pub d: u32,
+        pub len_off: u32,
+        pub x_off: u32,
+        pub x_ld: u32,
+        pub w_off: u32,
+        pub bias_off: u32,
+        pub out_off: u32,
+        pub out_ld: u32,
+    }
+}
 /// The widest kernel the shader keeps in registers.
 pub const MAX_KERNEL: usize = 8;
 /// Steps per thread.
@@ -71,17 +84,17 @@ impl CausalConv1d {
         }
         let len = LenBuffer::new(gpu, OP, len, l_max)?;
         let pipeline = gpu.pipeline(&SHADER, "main", &[("K", k as f64), ("TB", TB as f64), ("ACT", act.code())])?;
-        let params = [
-            l_max as u32,
-            d as u32,
-            len.tensor.offset() as u32,
-            x.start() as u32,
-            x.stride as u32,
-            weight.offset() as u32,
-            bias.offset() as u32,
-            out.start() as u32,
-            out.stride as u32,
-        ];
+        let params = Params {
+            l_max: l_max as u32,
+            d: d as u32,
+            len_off: len.tensor.offset() as u32,
+            x_off: x.start() as u32,
+            x_ld: x.stride as u32,
+            w_off: weight.offset() as u32,
+            bias_off: bias.offset() as u32,
+            out_off: out.start() as u32,
+            out_ld: out.stride as u32,
+        };
         let grid = gpu.grid((l_max.div_ceil(TB) * d.div_ceil(WG)) as u64)?;
         let kernel = gpu.kernel(
             format!("{OP} L{l_max}xD{d}xk{k}.{act:?}"),
@@ -105,18 +118,4 @@ impl CausalConv1d {
     pub fn capacity(&self) -> usize {
         self.capacity
     }
-}
-
-/// Mamba's conv (d_inner = 384, k = 4, SiLU) over 1000 steps, against the reference.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(12);
-    let (l, d, k) = (1000, 384, 4);
-    let x = rng.vec(l * d, -2.0, 2.0);
-    let w = rng.vec(d * k, -0.5, 0.5);
-    let b = rng.vec(d, -0.5, 0.5);
-    let (xt, wt, bt) = (gpu.upload(&x, &[l, d])?, gpu.upload(&w, &[d, 1, k])?, gpu.upload(&b, &[d])?);
-    let out = gpu.zeros(&[l, d], DType::F32)?;
-    let conv = CausalConv1d::new(gpu, MatView::of(&xt)?, &wt, &bt, MatView::of(&out)?, SeqLen::Fixed(l), Act::Silu)?;
-    let want = reference::causal_conv1d(&x, &w, &b, l, d, k, Act::Silu);
-    run_check(gpu, "causal_conv1d [1000,384] k4 silu", &[conv.kernel()], &out, &want, Tol { abs: 2e-6, rel: 2e-6 })
 }

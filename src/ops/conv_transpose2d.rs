@@ -1,15 +1,28 @@
 //! ConvTranspose2d with kernel = stride and no padding (the BEV decoders), as a GEMM on the matmul
 //! cores (`shaders/conv_transpose2d.wgsl`) with the fused epilogue.
 
+use super::check_nonempty;
 use super::matmul::{
     exact_div, idx, transpose_padded, Epilogue, MatmulCore, MatmulLaunch, MatmulShaders, WeightStorage,
 };
-use super::{check_nonempty, run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Flops, Gpu, Kernel, Tensor};
-use crate::reference::{conv_transpose2d as reference, Rng};
+use crate::gpu::{shader_params, DType, Flops, Gpu, Kernel, Tensor};
 
 pub const SHADERS: MatmulShaders = crate::matmul_shaders!("conv_transpose2d", "../../shaders/conv_transpose2d.wgsl");
+
+shader_params! {
+    /// `conv_transpose2d.wgsl`'s uniform: sizes, the stride (= kernel) and the offsets of x, out and the residual.
+    pub struct Params {
+        pub cin: u32,
+        pub h: u32,
+        pub w: u32,
+        pub cout: u32,
+        pub s: u32,
+        pub x_off: u32,
+        pub out_off: u32,
+        pub res_off: u32,
+    }
+}
 
 /// A `ConvTranspose2d(cin, cout, kernel_size=s, stride=s)` with its weight on the GPU.
 pub struct ConvTranspose2d {
@@ -96,10 +109,16 @@ impl ConvTranspose2d {
         }
         let mut epi = epi.clone();
         epi.bias = self.bias.clone();
-        let params = [self.cin, h, w, self.cout, s, x.offset(), out.offset(), epi.res_offset()]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
+        let params = Params {
+            cin: idx(OP, self.cin)?,
+            h: idx(OP, h)?,
+            w: idx(OP, w)?,
+            cout: idx(OP, self.cout)?,
+            s: idx(OP, s)?,
+            x_off: idx(OP, x.offset())?,
+            out_off: idx(OP, out.offset())?,
+            res_off: idx(OP, epi.res_offset())?,
+        };
         MatmulLaunch {
             op: OP,
             shaders: &SHADERS,
@@ -120,20 +139,4 @@ impl ConvTranspose2d {
         .kernel(gpu, &self.weight, x, out, &epi)
         .map(|kernel| kernel.with_flops(Flops::Fixed(2 * (self.cout * s * s * h * w * self.cin) as u64)))
     }
-}
-
-/// A 64 -> 32 stride-2 deconvolution of a 23x20 map with ReLU.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (cin, cout, s, h, w) = (64, 32, 2, 23, 20);
-    let mut rng = Rng::new(13);
-    let x = rng.vec(cin * h * w, -1.0, 1.0);
-    let wt = rng.vec(cin * cout * s * s, -1.0, 1.0);
-    let b = rng.vec(cout, -1.0, 1.0);
-    let deconv = ConvTranspose2d::new(gpu, cin, cout, s, &wt, Some(&b))?;
-    let xt = gpu.upload(&x, &[cin, h, w])?;
-    let out = gpu.zeros(&[cout, h * s, w * s], DType::F32)?;
-    let k = deconv.kernel(gpu, &xt, &out, &Epilogue::act(super::elementwise::Act::Relu))?;
-    let want: Vec<f32> =
-        reference::conv_transpose2d(&x, cin, h, w, &wt, cout, s, Some(&b)).into_iter().map(|v| v.max(0.0)).collect();
-    run_check(gpu, "conv_transpose2d 64->32 s2 23x20 bias+relu", &[&k], &out, &want, super::gemm::tolerance(cin))
 }

@@ -16,10 +16,10 @@
 //! point `half + 0.5 + wo*stride` (normalised by the padded width), which is the same position
 //! shifted by `pad`, and zero padding makes both read the same values.
 
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Flops, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{dcnv3 as reference, Rng, Tol};
+use crate::gpu::{shader_params, Flops, Gpu, Kernel, Shader, Tensor};
+pub use crate::types::dcnv3::Dcnv3;
 
 const SRC: &str = include_str!("../../shaders/dcnv3.wgsl");
 /// One channel per element: any channels per group.
@@ -30,51 +30,28 @@ pub const SHADER_VEC4: Shader = Shader { name: "dcnv3_vec4", parts: &["alias T =
 /// The shader's bound on elements per thread (its accumulators `acc0..acc3`).
 const MAX_ELEMS_PER_THREAD: usize = 4;
 
-/// Shape parameters of a DCNv3 layer (square kernel, as InternImage builds it).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Dcnv3 {
-    pub kernel: usize,
-    pub stride: usize,
-    pub pad: usize,
-    pub dilation: usize,
-    pub groups: usize,
-    pub offset_scale: f32,
-    /// The mask tensor holds logits: softmax over each group's `K*K` values inside the kernel
-    /// (the original applies `F.softmax(mask, -1)` before the core). False: already normalised.
-    pub softmax_mask: bool,
-    /// Elements per thread (4-channel vectors on the vec4 path, else channels), 1..=4; `None` = 4, the
-    /// fastest measured on lavapipe. A group's elements are spread evenly over `ceil(elems / this)`
-    /// threads; each reads the group's offsets and masks once.
-    pub elems_per_thread: Option<usize>,
-}
-
-impl Dcnv3 {
-    /// The model's configuration: 3x3, stride 1, pad 1, dilation 1, offset scale 1, normalised masks.
-    pub fn model(groups: usize) -> Dcnv3 {
-        Dcnv3 {
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-            dilation: 1,
-            groups,
-            offset_scale: 1.0,
-            softmax_mask: false,
-            elems_per_thread: None,
-        }
-    }
-    /// Kernel points per group, `K*K`.
-    pub fn points(&self) -> usize {
-        self.kernel * self.kernel
-    }
-    /// Output size for an `h x w` input: `(h + 2*pad - (dilation*(K-1) + 1)) / stride + 1`, or
-    /// `None` when the dilated kernel does not fit (or a parameter is zero).
-    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
-        if self.kernel == 0 || self.stride == 0 || self.dilation == 0 {
-            return None;
-        }
-        let span = self.dilation * (self.kernel - 1) + 1;
-        let f = |n: usize| (n + 2 * self.pad).checked_sub(span).map(|d| d / self.stride + 1);
-        Some((f(h)?, f(w)?))
+shader_params! {
+    /// `dcnv3.wgsl`'s uniform (offsets and the channel sizes in units of `T`).
+    pub struct Params {
+        pub h_in: u32,
+        pub w_in: u32,
+        pub h_out: u32,
+        pub w_out: u32,
+        pub groups: u32,
+        pub group_elems: u32,
+        pub chunks: u32,
+        pub k: u32,
+        pub stride: u32,
+        pub pad: u32,
+        pub dilation: u32,
+        pub offset_scale: f32,
+        pub v_off: u32,
+        pub off_off: u32,
+        pub mask_off: u32,
+        pub out_off: u32,
+        pub off_stride: u32,
+        pub mask_stride: u32,
+        pub n: u32,
     }
 }
 
@@ -174,27 +151,27 @@ fn launch(
     let pipeline =
         gpu.pipeline(shader, "main", &[("EPT", ept as f64), ("SOFTMAX", if cfg.softmax_mask { 1.0 } else { 0.0 })])?;
     let u = |x: usize| x as u32;
-    let params = [
-        u(h),
-        u(w),
-        u(ho),
-        u(wo),
-        u(cfg.groups),
-        u(group_elems),
-        u(chunks),
-        u(cfg.kernel),
-        u(cfg.stride),
-        u(cfg.pad),
-        u(cfg.dilation),
-        cfg.offset_scale.to_bits(),
-        u(v.offset() / lanes),
-        u(off_off),
-        u(mask_off),
-        u(out.offset() / lanes),
-        u(off_stride),
-        u(mask_stride),
-        n as u32,
-    ];
+    let params = Params {
+        h_in: u(h),
+        w_in: u(w),
+        h_out: u(ho),
+        w_out: u(wo),
+        groups: u(cfg.groups),
+        group_elems: u(group_elems),
+        chunks: u(chunks),
+        k: u(cfg.kernel),
+        stride: u(cfg.stride),
+        pad: u(cfg.pad),
+        dilation: u(cfg.dilation),
+        offset_scale: cfg.offset_scale,
+        v_off: u(v.offset() / lanes),
+        off_off: u(off_off),
+        mask_off: u(mask_off),
+        out_off: u(out.offset() / lanes),
+        off_stride: u(off_stride),
+        mask_stride: u(mask_stride),
+        n: n as u32,
+    };
     let label = format!("{OP}.k{}g{}cg{cg}x{lanes}e{ept}", cfg.kernel, cfg.groups);
     // Per output value and sampling point: 4 bilinear taps weighted and summed, times the mask
     // (5 multiply-adds).
@@ -209,30 +186,4 @@ pub fn bytes_moved(cfg: &Dcnv3, h: usize, w: usize, c: usize) -> u64 {
     let (ho, wo) = cfg.out_size(h, w).unwrap_or((0, 0));
     let gp = cfg.groups * cfg.points();
     ((h * w * c + ho * wo * (3 * gp + c)) * 4) as u64
-}
-
-/// Random inputs for tests, self-check and benches: `v` in [-1, 1), offsets in `[-spread, spread)`,
-/// masks softmax-normalised per group from logits in [-2, 2) (like the model's).
-pub fn random_inputs(cfg: &Dcnv3, h: usize, w: usize, c: usize, spread: f32, seed: u64) -> [Vec<f32>; 3] {
-    let mut rng = Rng::new(seed);
-    let (ho, wo) = cfg.out_size(h, w).unwrap_or((0, 0));
-    let gp = cfg.groups * cfg.points();
-    let v = rng.vec(h * w * c, -1.0, 1.0);
-    let offset = rng.vec(ho * wo * gp * 2, -spread, spread);
-    let logits = rng.vec(ho * wo * gp, -2.0, 2.0);
-    [v, offset, reference::softmax_groups(&logits, cfg.points())]
-}
-
-/// The model's layer (G 4, 3x3) on a 24x24x64 map with offsets up to 3 px (some samples outside).
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let cfg = Dcnv3::model(4);
-    let (h, w, c) = (24, 24, 64);
-    let [v, offset, mask] = random_inputs(&cfg, h, w, c, 3.0, 11);
-    let vt = gpu.upload(&v, &[h, w, c])?;
-    let ot = gpu.upload(&offset, &[h, w, 2 * 4 * 9])?;
-    let mt = gpu.upload(&mask, &[h, w, 4 * 9])?;
-    let out = gpu.zeros(&[h, w, c], DType::F32)?;
-    let k = dcnv3(gpu, &cfg, &vt, &ot, &mt, &out)?;
-    let want = reference::dcnv3(&cfg, &v, [h, w, c], &offset, &mask);
-    run_check(gpu, "dcnv3 3x3 G4 [24,24,64]", &[&k], &out, &want, Tol { abs: 1e-5, rel: 1e-5 })
 }

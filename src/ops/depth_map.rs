@@ -1,18 +1,38 @@
 //! LiDAR depth maps per camera (docs/model.md §1, `shaders/depth_map.wgsl`): all input points
 //! projected into every camera's input image, each pixel keeping its nearest depth in `[d0, d1)`.
 
+use super::check_f32;
 use super::matmul::idx;
-use super::{check_f32, run_check, Check};
 use crate::calib::{inverse_affine, CameraCalib};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{depth_map as reference, rig::random_rig, Rng, Tol};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "depth_map", parts: &[include_str!("../../shaders/depth_map.wgsl")] };
 
 /// Cameras the params block of the shader holds.
 pub const MAX_CAMERAS: usize = 16;
 const CAM_WORDS: usize = 24;
+
+shader_params! {
+    /// `depth_map.wgsl`'s uniform: points, cameras, image size, the kept depth range and each camera's
+    /// `CAM_WORDS` floats (room for `MAX_CAMERAS`).
+    pub struct Params {
+        pub n: u32,
+        pub stride: u32,
+        pub points_off: u32,
+        pub out_off: u32,
+        pub ncam: u32,
+        pub h: u32,
+        pub w: u32,
+        pub d0: f32,
+        pub d1: f32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+        pub _pad2: u32,
+        pub cam: [[f32; 4]; 96],
+    }
+}
 
 /// The depth-map projection of a camera rig, prepared once per calibration: the per-camera
 /// `K * inverse(sensor2ego)` (3x4) and the image augmentation, products in float64 rounded to float32.
@@ -101,16 +121,22 @@ impl DepthMap {
             }
         }
         let [h, w] = self.input_hw;
-        let mut params = [n, stride, points.offset(), out.offset(), self.ncam, h, w]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
         idx(OP, n * stride + points.offset())?;
         idx(OP, self.ncam * h * w + out.offset())?;
-        params.extend([self.depth[0].to_bits(), self.depth[1].to_bits(), 0, 0, 0]);
-        params.extend(&self.cam_words);
-        // The uniform block always holds MAX_CAMERAS cameras.
-        params.resize(12 + MAX_CAMERAS * CAM_WORDS, 0);
+        let mut params = Params {
+            n: idx(OP, n)?,
+            stride: idx(OP, stride)?,
+            points_off: idx(OP, points.offset())?,
+            out_off: idx(OP, out.offset())?,
+            ncam: idx(OP, self.ncam)?,
+            h: idx(OP, h)?,
+            w: idx(OP, w)?,
+            d0: self.depth[0],
+            d1: self.depth[1],
+            ..bytemuck::Zeroable::zeroed()
+        };
+        bytemuck::cast_slice_mut::<[f32; 4], u32>(&mut params.cam)[..self.cam_words.len()]
+            .copy_from_slice(&self.cam_words);
         let has_count = count.is_some() as u32 as f64;
         let label = format!("depth_map {}x{h}x{w}", self.ncam);
         let clear = gpu.kernel(
@@ -135,17 +161,3 @@ impl DepthMap {
 /// a kept depth is `P_row2 · (p, 1)` in float32, whose terms reach |P|·|p| ≈ 60 for points at 60 m, so it
 /// differs from the float64 reference by a few ulp of 60 (≈ 1e-5) plus the final rounding.
 pub const TOL: Tol = Tol { abs: 3e-5, rel: 2e-6 };
-
-/// Two random cameras and 4000 points kept away from pixel edges and depth bounds.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(31);
-    let (hw, depth) = ([48, 80], [1.0, 30.0]);
-    let cams = random_rig(&mut rng, 2, hw);
-    let points = reference::random_points(&mut rng, &cams, hw, depth, 4000, 5);
-    let dm = DepthMap::new(&cams, hw, depth)?;
-    let pt = gpu.upload(&points, &[points.len() / 5, 5])?;
-    let out = gpu.zeros(&dm.out_shape(), DType::F32)?;
-    let k = dm.kernels(gpu, &pt, None, &out)?;
-    let want = reference::depth_map(&cams, hw, depth, &points, 5);
-    run_check(gpu, &format!("depth_map 2x{}x{} {} points", hw[0], hw[1], points.len() / 5), &k.all(), &out, &want, TOL)
-}

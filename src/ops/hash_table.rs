@@ -13,12 +13,24 @@
 //! element counts may come from GPU counters ([`Count::Device`]).
 
 use super::scan::{check_distinct, check_len, check_u32, CountSource};
-use super::{run_check_u32, Check, Count, Passes};
+use super::{Count, Passes};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{hash_table as reference, Rng};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 
 pub const SHADER: Shader = Shader { name: "hash_table", parts: &[include_str!("../../shaders/hash_table.wgsl")] };
+
+shader_params! {
+    /// `hash_table.wgsl`'s uniform: the count's offset and clamp, the slot mask (capacity - 1) and the offsets.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub mask: u32,
+        pub keys_off: u32,
+        pub vals_off: u32,
+        pub out_off: u32,
+        pub status_off: u32,
+    }
+}
 
 /// The free-slot marker, the value of absent keys, and the one key that cannot be stored.
 pub const EMPTY: u32 = u32::MAX;
@@ -66,22 +78,26 @@ impl HashTable {
         &self.status
     }
 
-    fn params(&self, count: &CountSource, cap: usize, keys_off: usize, vals_off: usize, out_off: usize) -> [u32; 7] {
-        [
-            count.tensor.offset() as u32,
-            cap as u32,
-            (self.capacity - 1) as u32,
-            keys_off as u32,
-            vals_off as u32,
-            out_off as u32,
-            self.status.offset() as u32,
-        ]
+    fn params(&self, count: &CountSource, cap: usize, keys_off: usize, vals_off: usize, out_off: usize) -> Params {
+        Params {
+            count_off: count.tensor.offset() as u32,
+            cap: cap as u32,
+            mask: (self.capacity - 1) as u32,
+            keys_off: keys_off as u32,
+            vals_off: vals_off as u32,
+            out_off: out_off as u32,
+            status_off: self.status.offset() as u32,
+        }
     }
 
     /// Empties every slot and zeroes the status.
     pub fn clear(&self, gpu: &Gpu) -> Result<Kernel> {
         let pl = gpu.pipeline(&SHADER, "clear", &[])?;
-        let p = [0, 0, (self.capacity - 1) as u32, 0, 0, 0, self.status.offset() as u32];
+        let p = Params {
+            mask: (self.capacity - 1) as u32,
+            status_off: self.status.offset() as u32,
+            ..bytemuck::Zeroable::zeroed()
+        };
         let grid = gpu.grid(self.capacity.div_ceil(256) as u64)?;
         gpu.kernel("hash_table.clear", pl, &p, &[&self.keys, &self.values, &self.status], grid)
     }
@@ -121,26 +137,4 @@ impl HashTable {
         let k = gpu.kernel(OP, pl, &p, &tensors, count.grid(gpu, 1, 1, 256)?)?;
         count.finish(gpu, vec![k])
     }
-}
-
-/// 50k voxel keys of a 400 x 400 x 10 grid inserted and looked up with as many absent keys, against a HashMap.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let n = 50_000;
-    let mut rng = Rng::new(14);
-    let keys: Vec<u32> = (0..n).map(|_| rng.below(400 * 400 * 10) as u32).collect();
-    let values: Vec<u32> = (0..n as u32).collect();
-    let queries: Vec<u32> =
-        (0..2 * n).map(|i| if i % 2 == 0 { keys[i / 2] } else { rng.below(400 * 400 * 10) as u32 }).collect();
-    let table = HashTable::new(gpu, n)?;
-    let (kt, vt, qt) = (gpu.upload(&keys, &[n])?, gpu.upload(&values, &[n])?, gpu.upload(&queries, &[2 * n])?);
-    let out = gpu.zeros(&[2 * n], DType::U32)?;
-    let clear = table.clear(gpu)?;
-    let insert = table.insert(gpu, &kt, &vt, Count::Host(n))?;
-    let lookup = table.lookup(gpu, &qt, &out, Count::Host(2 * n))?;
-    let map = reference::build(&keys, &values);
-    let want = reference::lookup(&map, &queries);
-    let mut kernels = vec![&clear];
-    kernels.extend(insert.kernels());
-    kernels.extend(lookup.kernels());
-    run_check_u32(gpu, "hash_table [50000] insert + lookup", &kernels, &[&out], &want)
 }

@@ -9,17 +9,31 @@
 //! The float64 parts (inverse map, `rint` at 1/1024 px) are precomputed on the host per output row
 //! and column, since WGSL has no float64; the shader adds two integers per coordinate.
 
+use super::check_f32;
 use super::matmul::idx;
-use super::{check_f32, run_check, Check};
 use crate::calib::Mat3;
 use crate::error::{shape_err, Error, Result};
-use crate::frame::RgbImage;
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{image_warp as reference, Rng};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
+use crate::types::RgbImage;
+use crate::types::Rng;
 
 pub const SHADER: Shader = Shader { name: "image_warp", parts: &[include_str!("../../shaders/image_warp.wgsl")] };
 
 const OP: &str = "image_warp";
+
+shader_params! {
+    /// `image_warp.wgsl`'s uniform: cameras, the source and network-input sizes and out's offset.
+    pub struct Params {
+        pub ncam: u32,
+        pub hs: u32,
+        pub ws: u32,
+        pub hin: u32,
+        pub win: u32,
+        pub out_off: u32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+    }
+}
 /// OpenCV stores the integer source pixel as a 16-bit short; images up to this size never reach that clamp.
 const MAX_SIDE: usize = 32767;
 
@@ -164,10 +178,16 @@ impl ImageWarp {
         let [hs, ws] = self.src_hw;
         let [hin, win] = self.out_hw;
         idx(OP, out.offset() + out.numel())?;
-        let params = [self.ncam, hs, ws, hin, win, out.offset(), 0, 0]
-            .into_iter()
-            .map(|v| idx(OP, v))
-            .collect::<Result<Vec<u32>>>()?;
+        let params = Params {
+            ncam: idx(OP, self.ncam)?,
+            hs: idx(OP, hs)?,
+            ws: idx(OP, ws)?,
+            hin: idx(OP, hin)?,
+            win: idx(OP, win)?,
+            out_off: idx(OP, out.offset())?,
+            _pad0: 0,
+            _pad1: 0,
+        };
         gpu.kernel(
             format!("image_warp {}x{ws}x{hs} -> {win}x{hin}", self.ncam),
             gpu.pipeline(&SHADER, "main", &[])?,
@@ -181,19 +201,4 @@ impl ImageWarp {
 /// A random RGB image.
 pub fn random_image(rng: &mut Rng, hw: [usize; 2]) -> RgbImage {
     RgbImage { width: hw[1], height: hw[0], data: (0..hw[0] * hw[1] * 3).map(|_| rng.below(256) as u8).collect() }
-}
-
-/// Two random 37x53 images through the tiny config's kind of warp (scale 0.54, crop): exact.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(61);
-    let (src_hw, out_hw) = ([37, 53], [17, 26]);
-    let m = [[0.54, 0.0, -1.0], [0.0, 0.54, -2.0]];
-    let images = [random_image(&mut rng, src_hw), random_image(&mut rng, src_hw)];
-    let warp = ImageWarp::new(gpu, 2, src_hw, out_hw, &m)?;
-    warp.upload(gpu, &[&images[0], &images[1]])?;
-    let out = gpu.zeros(&warp.out_shape(), DType::F32)?;
-    let k = warp.kernel(gpu, &out)?;
-    let want: Vec<f32> = images.iter().flat_map(|im| reference::warp_affine(&im.data, src_hw, &m, out_hw)).collect();
-    let exact = crate::reference::Tol { abs: 0.0, rel: 0.0 };
-    run_check(gpu, "image_warp 2x53x37 -> 26x17", &[&k], &out, &want, exact)
 }

@@ -7,7 +7,8 @@
 
 use super::elementwise::Act;
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
+use crate::gpu::{DType, Gpu, Kernel, Shader, ShaderParams, Tensor};
+pub use crate::types::params::WeightStorage;
 
 pub const EPILOGUE: &str = include_str!("../../shaders/matmul_epilogue.wgsl");
 pub const COMMON: &str = include_str!("../../shaders/matmul_common.wgsl");
@@ -151,18 +152,6 @@ macro_rules! matmul_shaders {
     };
 }
 
-/// How a matrix-product operator (gemm/[`super::gemm::Linear`], conv2d, conv_transpose2d, sparse_conv) stores
-/// its weight on the GPU. Either way the kernels compute and accumulate in f32: f16 halves the weight's
-/// memory and the bytes its loads move, at the price of rounding each weight to 11 significant bits
-/// (relative error at most 2^-11 for values in the normal range of f16, |w| in [2^-14, 65504]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum WeightStorage {
-    #[default]
-    F32,
-    /// IEEE binary16, two per u32 word (`shaders/packed_weights.wgsl`); needs no SHADER_F16.
-    F16,
-}
-
 impl WeightStorage {
     /// Uploads `data` (already in the layout its kernel reads) in this storage.
     pub fn upload(self, gpu: &Gpu, data: &[f32], shape: &[usize]) -> Result<Tensor> {
@@ -291,7 +280,7 @@ impl Epilogue {
 }
 
 /// The shape of one matrix product launch: `groups` products of `m x k` by `k x n`.
-pub(crate) struct MatmulLaunch<'a> {
+pub(crate) struct MatmulLaunch<'a, P: ShaderParams> {
     pub op: &'static str,
     pub shaders: &'a MatmulShaders,
     pub core: MatmulCore,
@@ -301,10 +290,10 @@ pub(crate) struct MatmulLaunch<'a> {
     /// Output channels (length of the bias / post vectors).
     pub channels: usize,
     pub constants: Vec<(&'static str, f64)>,
-    pub params: Vec<u32>,
+    pub params: P,
 }
 
-impl MatmulLaunch<'_> {
+impl<P: ShaderParams> MatmulLaunch<'_, P> {
     /// Prepares the kernel with bindings a, b, out, bias, residual, post scale, post shift.
     pub fn kernel(self, gpu: &Gpu, a: &Tensor, b: &Tensor, out: &Tensor, epi: &Epilogue) -> Result<Kernel> {
         let constants = self.constants;
@@ -323,13 +312,13 @@ impl MatmulLaunch<'_> {
 /// Prepares a kernel of a shader that ends in `matmul_epilogue.wgsl`: bindings a, b, out, bias,
 /// residual, post scale, post shift (absent ones bound to a dummy), the epilogue's constants added.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn epilogue_kernel(
+pub(crate) fn epilogue_kernel<P: ShaderParams>(
     gpu: &Gpu,
     op: &'static str,
     label: String,
     shader: &Shader,
     constants: Vec<(&'static str, f64)>,
-    params: &[u32],
+    params: &P,
     [a, b, out]: [&Tensor; 3],
     epi: &Epilogue,
     channels: usize,
@@ -340,13 +329,13 @@ pub(crate) fn epilogue_kernel(
 
 /// [`epilogue_kernel`] with `extra` tensors bound after the epilogue's, from binding 8 on.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn epilogue_kernel_with(
+pub(crate) fn epilogue_kernel_with<P: ShaderParams>(
     gpu: &Gpu,
     op: &'static str,
     label: String,
     shader: &Shader,
     mut constants: Vec<(&'static str, f64)>,
-    params: &[u32],
+    params: &P,
     [a, b, out]: [&Tensor; 3],
     epi: &Epilogue,
     channels: usize,

@@ -1,13 +1,31 @@
 //! 2-D max pooling, PyTorch semantics (`shaders/max_pool2d.wgsl`).
 
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{max_pool2d as reference, Rng, Tol};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor};
 
 pub const SHADER: Shader = Shader { name: "max_pool2d", parts: &[include_str!("../../shaders/max_pool2d.wgsl")] };
 
 const OP: &str = "max_pool2d";
+
+shader_params! {
+    /// `max_pool2d.wgsl`'s uniform: `n` outputs, the sizes, the window and the offsets.
+    pub struct Params {
+        pub n: u32,
+        pub h: u32,
+        pub w: u32,
+        pub ho: u32,
+        pub wo: u32,
+        pub kh: u32,
+        pub kw: u32,
+        pub sh: u32,
+        pub sw: u32,
+        pub ph: u32,
+        pub pw: u32,
+        pub x_off: u32,
+        pub out_off: u32,
+    }
+}
 
 /// Pooling window, stride and zero-based padding, each `[along H, along W]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -68,20 +86,21 @@ pub fn max_pool2d(gpu: &Gpu, x: &Tensor, pool: Pool2d, out: &Tensor) -> Result<K
     let [kh, kw] = pool.kernel;
     let [sh, sw] = pool.stride;
     let [ph, pw] = pool.padding;
-    let params = [n, h, w, ho, wo, kh, kw, sh, sw, ph, pw, x.offset(), out.offset()].map(|v| v as u32);
+    let u = |v: usize| v as u32;
+    let params = Params {
+        n: u(n),
+        h: u(h),
+        w: u(w),
+        ho: u(ho),
+        wo: u(wo),
+        kh: u(kh),
+        kw: u(kw),
+        sh: u(sh),
+        sw: u(sw),
+        ph: u(ph),
+        pw: u(pw),
+        x_off: u(x.offset()),
+        out_off: u(out.offset()),
+    };
     gpu.kernel(format!("{OP}.{kh}x{kw}/{sh}"), pipeline, &params, &[x, out], gpu.grid(n.div_ceil(256) as u64)?)
-}
-
-/// The ResNet stem pooling on [64, 64, 176].
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(14);
-    let (c, h, w) = (64, 64, 176);
-    let x = rng.vec(c * h * w, -4.0, 4.0);
-    let xt = gpu.upload(&x, &[c, h, w])?;
-    let pool = Pool2d::RESNET_STEM;
-    let [ho, wo] = pool.output_size([h, w])?;
-    let out = gpu.zeros(&[c, ho, wo], DType::F32)?;
-    let k = max_pool2d(gpu, &xt, pool, &out)?;
-    let want = reference::max_pool2d(&x, [c, h, w], pool.kernel, pool.stride, pool.padding);
-    run_check(gpu, "max_pool2d 3x3/2 pad 1 [64,64,176]", &[&k], &out, &want, Tol { abs: 0.0, rel: 0.0 })
 }

@@ -1,7 +1,7 @@
 //! One module per operator: a typed launcher that validates shapes and prepares a [`Kernel`] for
 //! its WGSL shader. Each has a CPU twin under [`crate::reference`] with the same name.
 
-pub mod batch_norm;
+pub use crate::types::batch_norm;
 pub mod bev_pool;
 pub mod bev_scatter;
 pub mod box_decode;
@@ -42,8 +42,7 @@ mod rows;
 pub use scan::{Count, Passes};
 
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{compare, Tol};
+use crate::gpu::{DType, ParamsLayout, Shader, ShaderParams, Tensor};
 
 /// Every shader the crate compiles (validated with naga in the tests).
 // One push per shader: additions from parallel branches merge line by line.
@@ -99,69 +98,63 @@ pub fn shaders() -> Vec<Shader> {
     v
 }
 
-/// One operator run once on random input against its CPU reference (`bevdilation devices`).
-#[derive(Clone, Debug)]
-pub struct Check {
-    pub op: String,
-    pub passed: bool,
-    pub max_abs_err: f32,
-    pub tol: Tol,
-    /// GPU time of the operator's kernels (timestamp queries, or wall clock without them).
-    pub gpu_ms: f64,
-}
-
-/// Every operator's self-check, in the order `bevdilation devices` prints them.
-pub fn self_checks() -> Vec<fn(&Gpu) -> Result<Check>> {
-    vec![
-        elementwise::self_check,
-        gemm::self_check,
-        conv2d::self_check,
-        conv_transpose2d::self_check,
-        max_pool2d::self_check,
-        upsample_nearest::self_check,
-        copy::self_check,
-        softmax::self_check,
-        layer_norm::self_check,
-        rms_norm::self_check,
-        scan::self_check,
-        compact::self_check,
-        radix_sort::self_check,
-        hash_table::self_check,
-        causal_conv1d::self_check,
-        selective_scan::self_check,
-        dcnv3::self_check,
-        hilbert::self_check,
-        svdb_seq::self_check,
-        permute::self_check,
-        image_warp::self_check,
-        depth_map::self_check,
-        depth_noise::self_check,
-        bev_pool::self_check,
-        point_sample::self_check,
-        box_decode::self_check,
-        local_max::self_check,
-        sparse_conv::self_check,
-        voxelize::self_check,
-        bev_scatter::self_check,
-        svdb_dilate::self_check,
-        top_k::self_check,
-    ]
-}
-
-/// Runs `kernels`, downloads `out` and compares it with `want`: the body of every self-check.
-pub fn run_check(gpu: &Gpu, op: &str, kernels: &[&Kernel], out: &Tensor, want: &[f32], tol: Tol) -> Result<Check> {
-    // The first run compiles the shaders (drivers JIT at first dispatch); time the second.
-    gpu.run(kernels)?;
-    let times = gpu.run_profiled(kernels)?;
-    let got: Vec<f32> = gpu.download(out)?;
-    let worst = compare(&got, want, tol).map_err(crate::Error::Invalid)?;
-    Ok(Check {
-        op: op.to_string(),
-        passed: worst.ratio <= 1.0,
-        max_abs_err: worst.max_abs_err,
-        tol,
-        gpu_ms: times.iter().map(|t| t.ms).sum(),
-    })
+/// Every registered shader with the Rust struct of each of its uniforms (`tests/shader_params.rs` compares
+/// them field by field with the WGSL structs of the same name).
+pub fn shader_params() -> Vec<(Shader, Vec<ParamsLayout>)> {
+    let one = |s: Shader, p: ParamsLayout| (s, vec![p]);
+    let mut v = vec![
+        one(box_decode::SHADER, box_decode::Params::LAYOUT),
+        one(depth_noise::SHADER, depth_noise::Params::LAYOUT),
+        one(copy::SHADER, copy::Params::LAYOUT),
+        one(conv2d::DIRECT_SHADER, conv2d::Params::LAYOUT),
+        one(conv2d::ROW3_SHADER, conv2d::Params::LAYOUT),
+        one(causal_conv1d::SHADER, causal_conv1d::Params::LAYOUT),
+        one(dcnv3::SHADER, dcnv3::Params::LAYOUT),
+        one(dcnv3::SHADER_VEC4, dcnv3::Params::LAYOUT),
+        one(elementwise::SHADER, elementwise::Params::LAYOUT),
+        one(hash_table::SHADER, hash_table::Params::LAYOUT),
+        one(layer_norm::SHADER, layer_norm::Params::LAYOUT),
+        one(layer_norm::SHADER_PORTABLE, layer_norm::Params::LAYOUT),
+        one(max_pool2d::SHADER, max_pool2d::Params::LAYOUT),
+        one(radix_sort::SHADER, radix_sort::Params::LAYOUT),
+        one(radix_sort::SHADER_PORTABLE, radix_sort::Params::LAYOUT),
+        one(rms_norm::SHADER, rms_norm::Params::LAYOUT),
+        one(rms_norm::SHADER_PORTABLE, rms_norm::Params::LAYOUT),
+        one(selective_scan::SHADER, selective_scan::Params::LAYOUT),
+        one(selective_scan::SHADER_SUBGROUP, selective_scan::Params::LAYOUT),
+        one(softmax::SHADER, softmax::Params::LAYOUT),
+        one(softmax::SHADER_PORTABLE, softmax::Params::LAYOUT),
+        one(upsample_nearest::SHADER, upsample_nearest::Params::LAYOUT),
+        one(hilbert::SHADER, hilbert::Params::LAYOUT),
+        one(svdb_seq::POS_SHADER, svdb_seq::PosParams::LAYOUT),
+        one(svdb_seq::KEYS_SHADER, svdb_seq::KeysParams::LAYOUT),
+        one(permute::SHADER, permute::Params::LAYOUT),
+        one(permute::VEC4_SHADER, permute::Params::LAYOUT),
+        one(bev_pool::SHADER, bev_pool::Params::LAYOUT),
+        one(bev_pool::CONTEXT_SHADER, bev_pool::ContextParams::LAYOUT),
+        one(depth_map::SHADER, depth_map::Params::LAYOUT),
+        one(image_warp::SHADER, image_warp::Params::LAYOUT),
+        one(local_max::SHADER, local_max::Params::LAYOUT),
+        one(point_sample::SHADER, point_sample::Params::LAYOUT),
+        one(sparse_conv::MAP_SHADER, sparse_conv::MapParams::LAYOUT),
+        one(voxelize::SHADER, voxelize::Params::LAYOUT),
+        one(bev_scatter::SHADER, bev_scatter::Params::LAYOUT),
+        one(svdb_dilate::SHADER, svdb_dilate::Params::LAYOUT),
+        one(top_k::SHADER, top_k::Params::LAYOUT),
+    ];
+    // scan.wgsl (and compact, which appends to it) has the scan's uniform and dispatch_args' own.
+    for s in [scan::SHADER, scan::SHADER_PORTABLE, compact::SHADER, compact::SHADER_PORTABLE] {
+        v.push((s, vec![scan::Params::LAYOUT, scan::ArgsParams::LAYOUT]));
+    }
+    for (shaders, p) in [
+        (conv2d::SHADERS, conv2d::Params::LAYOUT),
+        (conv_transpose2d::SHADERS, conv_transpose2d::Params::LAYOUT),
+        (gemm::SHADERS, gemm::Params::LAYOUT),
+        (sparse_conv::SHADERS, sparse_conv::Params::LAYOUT),
+    ] {
+        v.extend(shaders.all().map(|s| one(s, p)));
+    }
+    v
 }
 
 pub(crate) fn check_f32(op: &'static str, ts: &[&Tensor]) -> Result<()> {
@@ -181,26 +174,4 @@ pub(crate) fn check_nonempty(op: &'static str, ts: &[&Tensor]) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// Like [`run_check`] for exact u32 results: the downloads of `outs`, concatenated, must equal `want`.
-/// `max_abs_err` is the largest difference (as f32), the tolerance zero.
-pub(crate) fn run_check_u32(gpu: &Gpu, op: &str, kernels: &[&Kernel], outs: &[&Tensor], want: &[u32]) -> Result<Check> {
-    gpu.run(kernels)?;
-    let times = gpu.run_profiled(kernels)?;
-    let mut got: Vec<u32> = Vec::new();
-    for t in outs {
-        got.extend(gpu.download::<u32>(t)?);
-    }
-    if got.len() != want.len() {
-        return Err(crate::Error::Invalid(format!("{op}: {} results, the reference has {}", got.len(), want.len())));
-    }
-    let worst = got.iter().zip(want).map(|(&g, &w)| g.abs_diff(w)).max().unwrap_or(0);
-    Ok(Check {
-        op: op.to_string(),
-        passed: worst == 0,
-        max_abs_err: worst as f32,
-        tol: Tol { abs: 0.0, rel: 0.0 },
-        gpu_ms: times.iter().map(|t| t.ms).sum(),
-    })
 }

@@ -9,10 +9,8 @@
 //! loads and stores, which is what costs on lavapipe).
 
 use super::matmul::idx;
-use super::{run_check, Check};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{permute as reference, Rng, Tol};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
 
 const SOURCE: &str = include_str!("../../shaders/permute.wgsl");
 
@@ -23,6 +21,11 @@ pub const SHADER: Shader = Shader { name: "permute", parts: &["alias word = u32;
 pub const VEC4_SHADER: Shader = Shader { name: "permute_vec4", parts: &["alias word = vec4<u32>;\n", SOURCE] };
 
 const OP: &str = "permute";
+
+shader_params! {
+    /// `permute.wgsl`'s uniform: `n` rows of `c` words (`word`s: u32 or vec4), the offsets in words.
+    pub struct Params { pub n: u32, pub c: u32, pub src_off: u32, pub out_off: u32, pub perm_off: u32 }
+}
 
 /// Rows and row width of a `[N]` (one column) or `[N, C]` tensor of a 4-byte type.
 fn rows(t: &Tensor, what: &str) -> Result<(usize, usize)> {
@@ -90,13 +93,13 @@ fn launch(
     let vec4 = entry != "invert" && c.is_multiple_of(4) && tensors[..2].iter().all(|t| t.offset().is_multiple_of(4));
     let w = if vec4 { 4 } else { 1 };
     let threads = if entry == "invert" { count } else { count * c / w };
-    let params = [
-        idx(OP, count)?,
-        idx(OP, c / w)?,
-        idx(OP, tensors[0].offset() / w)?,
-        idx(OP, tensors[1].offset() / w)?,
-        idx(OP, perm_off)?,
-    ];
+    let params = Params {
+        n: idx(OP, count)?,
+        c: idx(OP, c / w)?,
+        src_off: idx(OP, tensors[0].offset() / w)?,
+        out_off: idx(OP, tensors[1].offset() / w)?,
+        perm_off: idx(OP, perm_off)?,
+    };
     idx(OP, threads)?;
     let shader = if vec4 { &VEC4_SHADER } else { &SHADER };
     let pipeline = gpu.pipeline(shader, entry, &[("REVERSE", reverse as u32 as f64)])?;
@@ -137,18 +140,4 @@ pub fn invert(gpu: &Gpu, perm: &Tensor, count: usize, inv: &Tensor) -> Result<Ke
     distinct(perm, inv, "perm and inv")?;
     check_count(count, &[(perm, n), (inv, m)])?;
     launch(gpu, "invert", false, count, 1, &[perm, inv], 0)
-}
-
-/// Gather of a [1000, 192] matrix by a random permutation, then the scatter back: exactly the input.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (n, c) = (1000, 192);
-    let mut rng = Rng::new(31);
-    let x = rng.vec(n * c, -1.0, 1.0);
-    let perm = reference::random_permutation(&mut rng, n);
-    let (xt, pt) = (gpu.upload(&x, &[n, c])?, gpu.upload(&perm, &[n])?);
-    let (mid, back) = (gpu.zeros(&[n, c], DType::F32)?, gpu.zeros(&[n, c], DType::F32)?);
-    let g = gather(gpu, &xt, &pt, n, false, &mid)?;
-    let s = scatter(gpu, &mid, &pt, n, false, &back)?;
-    // A permutation moves values; nothing may change.
-    run_check(gpu, &format!("permute gather+scatter [{n},{c}]"), &[&g, &s], &back, &x, Tol { abs: 0.0, rel: 0.0 })
 }

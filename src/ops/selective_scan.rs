@@ -8,10 +8,8 @@
 //! `z` a column view of in_proj's output (see [`MatView::columns`]).
 
 use super::seq::{LenBuffer, MatView, SeqLen};
-use super::{run_check, Check};
 use crate::error::{shape_err, Error, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
-use crate::reference::{selective_scan as reference, Rng, Tol};
+use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor, ACTIVATION};
 
 const SCAN: &str = include_str!("../../shaders/selective_scan.wgsl");
 /// The portable variant: B and C rows staged in workgroup memory.
@@ -26,6 +24,32 @@ pub const SHADER_SUBGROUP: Shader = Shader {
 };
 
 const OP: &str = "selective_scan";
+
+shader_params! {
+    /// `selective_scan.wgsl`'s uniform: the capacity, channels, the length's and the chunk states' offsets,
+    /// and each view's offset and row stride (`_ld`).
+    pub struct Params {
+        pub l_max: u32,
+        pub d: u32,
+        pub len_off: u32,
+        pub sd_off: u32,
+        pub x_off: u32,
+        pub x_ld: u32,
+        pub dt_off: u32,
+        pub dt_ld: u32,
+        pub b_off: u32,
+        pub b_ld: u32,
+        pub c_off: u32,
+        pub c_ld: u32,
+        pub z_off: u32,
+        pub z_ld: u32,
+        pub y_off: u32,
+        pub y_ld: u32,
+        pub a_off: u32,
+        pub dskip_off: u32,
+        pub bias_off: u32,
+    }
+}
 /// The largest state size N (`d_state`) the shader holds in registers.
 pub const MAX_STATE: usize = 16;
 /// Steps per chunk, chosen by measurement on lavapipe (`cargo bench --bench selective_scan`).
@@ -179,27 +203,27 @@ impl SelectiveScan {
             ("SOFTPLUS", delta_softplus as u32 as f64),
             ("GATE", z.is_some() as u32 as f64),
         ];
-        let params = [
-            l_max as u32,
-            d as u32,
-            len.tensor.offset() as u32,
-            (state.offset() + nchunks * n * d) as u32,
-            x.start() as u32,
-            x.stride as u32,
-            delta.start() as u32,
-            delta.stride as u32,
-            b.start() as u32,
-            b.stride as u32,
-            c.start() as u32,
-            c.stride as u32,
-            z.map_or(0, |z| z.start()) as u32,
-            z.map_or(0, |z| z.stride) as u32,
-            y.start() as u32,
-            y.stride as u32,
-            a.offset() as u32,
-            d_skip.offset() as u32,
-            delta_bias.map_or(0, |t| t.offset()) as u32,
-        ];
+        let params = Params {
+            l_max: l_max as u32,
+            d: d as u32,
+            len_off: len.tensor.offset() as u32,
+            sd_off: (state.offset() + nchunks * n * d) as u32,
+            x_off: x.start() as u32,
+            x_ld: x.stride as u32,
+            dt_off: delta.start() as u32,
+            dt_ld: delta.stride as u32,
+            b_off: b.start() as u32,
+            b_ld: b.stride as u32,
+            c_off: c.start() as u32,
+            c_ld: c.stride as u32,
+            z_off: z.map_or(0, |z| z.start()) as u32,
+            z_ld: z.map_or(0, |z| z.stride) as u32,
+            y_off: y.start() as u32,
+            y_ld: y.stride as u32,
+            a_off: a.offset() as u32,
+            dskip_off: d_skip.offset() as u32,
+            bias_off: delta_bias.map_or(0, |t| t.offset()) as u32,
+        };
         // Absent optional inputs bind a read-only input in their place; the shader never reads them.
         let bias_t = delta_bias.unwrap_or(d_skip);
         let z_t = z.map_or(x.tensor, |z| z.tensor);
@@ -245,33 +269,4 @@ impl SelectiveScan {
     pub fn uses_subgroups(&self) -> bool {
         self.subgroups
     }
-}
-
-/// A d_inner = 384, d_state = 16 scan of 1000 steps with bias, softplus and gate, against the reference.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(11);
-    let (l, d, n) = (1000, 384, 16);
-    let pr = reference::ScanProblem::random(&mut rng, l, d, n);
-    let up = |v: &[f32], shape: &[usize]| gpu.upload(v, shape);
-    let (x, delta, z) = (up(&pr.x, &[l, d])?, up(&pr.delta, &[l, d])?, up(pr.z.as_ref().unwrap(), &[l, d])?);
-    let (a, b, c) = (up(&pr.a, &[d, n])?, up(&pr.b, &[l, n])?, up(&pr.c, &[l, n])?);
-    let (dsk, bias) = (up(&pr.d_skip, &[d])?, up(pr.delta_bias.as_ref().unwrap(), &[d])?);
-    let y = gpu.zeros(&[l, d], DType::F32)?;
-    let inputs = ScanInputs {
-        x: MatView::of(&x)?,
-        delta: MatView::of(&delta)?,
-        a: &a,
-        b: MatView::of(&b)?,
-        c: MatView::of(&c)?,
-        d_skip: &dsk,
-        z: Some(MatView::of(&z)?),
-        delta_bias: Some(&bias),
-        delta_softplus: true,
-    };
-    let scan = SelectiveScan::new(gpu, &inputs, MatView::of(&y)?, SeqLen::Fixed(l), ScanConfig::default())?;
-    let want = reference::selective_scan(&pr);
-    // As in tests/selective_scan.rs: relative error of the f32 recurrence over (chunk + chunks) steps,
-    // and cancellation in the 17-term output sum relative to the largest output.
-    let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    run_check(gpu, "selective_scan [1000,384]x16", &scan.kernels(), &y, &want, Tol { abs: 1e-6 * scale, rel: 5e-5 })
 }

@@ -7,10 +7,9 @@
 use std::ops::Range;
 
 use super::rows::{RowPlan, REDUCE_SUBGROUP, REDUCE_WORKGROUP};
-use super::{check_f32, check_nonempty, run_check, Check};
+use super::{check_f32, check_nonempty};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
-use crate::reference::{softmax as reference, Rng, Tol};
+use crate::gpu::{shader_params, Gpu, Kernel, Shader, Tensor};
 
 const SRC: &str = include_str!("../../shaders/softmax.wgsl");
 /// Team reductions with subgroup operations.
@@ -19,6 +18,19 @@ pub const SHADER: Shader = Shader { name: "softmax", parts: &[REDUCE_SUBGROUP, S
 pub const SHADER_PORTABLE: Shader = Shader { name: "softmax.portable", parts: &[REDUCE_WORKGROUP, SRC] };
 
 const OP: &str = "softmax";
+
+shader_params! {
+    /// `softmax.wgsl`'s uniform: `lines` of `len` values `inner` apart, each side's offset and outer stride.
+    pub struct Params {
+        pub lines: u32,
+        pub len: u32,
+        pub inner: u32,
+        pub x_off: u32,
+        pub x_stride: u32,
+        pub out_off: u32,
+        pub out_stride: u32,
+    }
+}
 
 /// `out = softmax(x)` along `axis` of `x`'s shape. `out` has `x`'s element count; tensors must not alias.
 pub fn softmax(gpu: &Gpu, x: &Tensor, axis: usize, out: &Tensor) -> Result<Kernel> {
@@ -60,15 +72,15 @@ pub fn softmax_range(gpu: &Gpu, x: &Tensor, axis: usize, range: Range<usize>, ou
         return shape_err(OP, "input and output must be different buffers");
     }
     let lines = outer * inner;
-    let params = [
-        lines as u32,
-        len as u32,
-        inner as u32,
-        (x.offset() + range.start * inner) as u32,
-        (a * inner) as u32,
-        (out.offset() + out_c0 * inner) as u32,
-        (out_a * inner) as u32,
-    ];
+    let params = Params {
+        lines: lines as u32,
+        len: len as u32,
+        inner: inner as u32,
+        x_off: (x.offset() + range.start * inner) as u32,
+        x_stride: (a * inner) as u32,
+        out_off: (out.offset() + out_c0 * inner) as u32,
+        out_stride: (out_a * inner) as u32,
+    };
     if inner == 1 {
         let plan = RowPlan::new(gpu, len);
         let pipeline = gpu.pipeline(plan.shader(&SHADER, &SHADER_PORTABLE), "rows", &plan.constants())?;
@@ -79,16 +91,4 @@ pub fn softmax_range(gpu: &Gpu, x: &Tensor, axis: usize, range: Range<usize>, ou
         let pipeline = gpu.pipeline(&SHADER_PORTABLE, "columns", &[("WG", WG as f64)])?;
         gpu.kernel(format!("{OP}.columns"), pipeline, &params, &[x, out], gpu.grid(lines.div_ceil(WG) as u64)?)
     }
-}
-
-/// The depth-net softmax: the first 118 of 150 channels of a [150, 28, 50] map.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let mut rng = Rng::new(11);
-    let (c, d, h, w) = (150, 118, 28, 50);
-    let x = rng.vec(c * h * w, -8.0, 8.0);
-    let xt = gpu.upload(&x, &[c, h, w])?;
-    let out = gpu.zeros(&[d, h, w], DType::F32)?;
-    let k = softmax_range(gpu, &xt, 0, 0..d, &out)?;
-    let want = reference::softmax(&x, [1, c, h * w], 0..d);
-    run_check(gpu, "softmax channels 0..118 of [150,28,50]", &[&k], &out, &want, Tol { abs: 1e-7, rel: 1e-5 })
 }

@@ -22,28 +22,33 @@
 use super::compact::Compact;
 use super::matmul::idx;
 use super::scan::{CountSource, Passes};
-use super::{check_f32, Check, Count};
+use super::{check_f32, Count};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Shader, Tensor};
-use crate::reference::{svdb_dilate as reference, Rng, Tol};
+use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
+pub use crate::types::svdb_dilate::DilateStats;
+use crate::types::Tol;
 
 pub const SHADER: Shader = Shader { name: "svdb_dilate", parts: &[include_str!("../../shaders/svdb_dilate.wgsl")] };
 
 const OP: &str = "svdb_dilate";
 
-/// The counters of one dilation.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct DilateStats {
-    /// Voxels after the dilation (at most the capacity).
-    pub voxels: u32,
-    /// Foreground cells that had no voxel (the original's `num_added`, before any capacity cut).
-    pub added: u32,
-    /// Foreground cells.
-    pub foreground: u32,
-    /// New voxels that did not fit the capacity.
-    pub over_capacity: u32,
-    /// Existing voxels off the `b = 0, z = 0` BEV plane (ignored for the occupancy).
-    pub off_grid: u32,
+shader_params! {
+    /// `svdb_dilate.wgsl`'s uniform: the count, capacity, channels and BEV grid, the offsets, and the
+    /// foreground logit bound.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub channels: u32,
+        pub ny: u32,
+        pub nx: u32,
+        pub coords_off: u32,
+        pub feat_off: u32,
+        pub bound: f32,
+        pub logits_off: u32,
+        pub add_off: u32,
+        pub _p0: u32,
+        pub _p1: u32,
+    }
 }
 
 /// A prepared dilation over a `[Y, X]` BEV of voxels of `channels` features, buffers of `capacity` rows.
@@ -138,20 +143,20 @@ impl SvdbDilate {
             idx(OP, t.offset() + t.numel())?;
         }
         let n_src = CountSource::new(gpu, OP, count, cap)?;
-        let p = [
-            n_src.tensor.offset() as u32,
-            cap as u32,
-            c as u32,
-            ny as u32,
-            nx as u32,
-            coords.offset() as u32,
-            features.offset() as u32,
-            self.bound.to_bits(),
-            logits.offset() as u32,
-            add_features.offset() as u32,
-            0,
-            0,
-        ];
+        let p = Params {
+            count_off: n_src.tensor.offset() as u32,
+            cap: cap as u32,
+            channels: c as u32,
+            ny: ny as u32,
+            nx: nx as u32,
+            coords_off: coords.offset() as u32,
+            feat_off: features.offset() as u32,
+            bound: self.bound,
+            logits_off: logits.offset() as u32,
+            add_off: add_features.offset() as u32,
+            _p0: 0,
+            _p1: 0,
+        };
         let pl = |e: &str| gpu.pipeline(&SHADER, e, &[]);
         let cells = ny * nx;
         let (st, occ, ct) = (&self.stats, &self.occ, &n_src.tensor.clone());
@@ -202,20 +207,3 @@ pub fn logit_bound(threshold: f32) -> f32 {
 
 /// Comparisons and copies only.
 pub const TOL: Tol = Tol { abs: 0.0, rel: 0.0 };
-
-/// A 120x100 BEV with 3000 voxels of 32 channels, logits in [-3, 3], against the CPU twin.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (hw, c, cap, n) = ([120, 100], 32, 12000, 3000);
-    let mut rng = Rng::new(91);
-    let (coords, feats, logits, add) = reference::random_case(&mut rng, hw, c, cap, n);
-    let d = SvdbDilate::new(gpu, c, hw, cap, 0.4)?;
-    let (ct, ft) = (gpu.upload(&coords, &[cap, 4])?, gpu.upload(&feats, &[cap, c])?);
-    let (lt, at) = (gpu.upload(&logits, &hw)?, gpu.upload(&add, &[c])?);
-    let passes = d.kernels(gpu, &lt, &ct, &ft, Count::Host(n), &at)?;
-    let want = reference::svdb_dilate(&logits, hw, &coords, &feats, n, cap, &add, 0.4);
-    let mut check =
-        super::run_check(gpu, "svdb_dilate 120x100, 3000 voxels", &passes.kernels(), &ft, &want.features, TOL)?;
-    // Both runs (run_check times a second one) start from the same 3000 voxels: the same result.
-    check.passed &= gpu.download::<i32>(&ct)? == want.coords;
-    Ok(check)
-}

@@ -16,14 +16,27 @@ use super::compact::Compact;
 use super::matmul::idx;
 use super::radix_sort::RadixSort;
 use super::scan::{CountSource, Passes};
-use super::{check_f32, run_check_u32, Check, Count};
+use super::{check_f32, Count};
 use crate::error::{shape_err, Result};
-use crate::gpu::{DType, Gpu, Shader, Tensor};
-use crate::reference::{top_k as reference, Rng};
+use crate::gpu::{shader_params, DType, Gpu, Shader, Tensor};
 
 pub const SHADER: Shader = Shader { name: "top_k", parts: &[include_str!("../../shaders/top_k.wgsl")] };
 
 const OP: &str = "top_k";
+
+shader_params! {
+    /// `top_k.wgsl`'s uniform: the count, capacity, `k` and the offsets.
+    pub struct Params {
+        pub count_off: u32,
+        pub cap: u32,
+        pub k: u32,
+        pub scores_off: u32,
+        pub indices_off: u32,
+        pub values_off: u32,
+        pub _p0: u32,
+        pub _p1: u32,
+    }
+}
 /// The largest `k` (`num_proposals` is 200).
 pub const MAX_K: usize = 1024;
 /// Index of the entries past a device count.
@@ -115,16 +128,16 @@ impl TopK {
             idx(OP, t.offset() + t.numel())?;
         }
         let src = CountSource::new(gpu, OP, count, self.capacity)?;
-        let p = [
-            src.tensor.offset() as u32,
-            self.capacity as u32,
-            self.k as u32,
-            scores.offset() as u32,
-            indices.offset() as u32,
-            values.offset() as u32,
-            0,
-            0,
-        ];
+        let p = Params {
+            count_off: src.tensor.offset() as u32,
+            cap: self.capacity as u32,
+            k: self.k as u32,
+            scores_off: scores.offset() as u32,
+            indices_off: indices.offset() as u32,
+            values_off: values.offset() as u32,
+            _p0: 0,
+            _p1: 0,
+        };
         let ct = src.tensor.clone();
         let pl = |e: &str| gpu.pipeline(&SHADER, e, &[]);
         let (hist, sel) = (&self.hist, &self.sel);
@@ -146,17 +159,4 @@ impl TopK {
         let gather = gpu.kernel("top_k.gather", pl("gather")?, &p, &tensors, gpu.grid(self.k.div_ceil(256) as u64)?)?;
         Ok(Passes::chain(vec![front, compact, cands, sort, Passes::new(vec![gather], vec![ct])]))
     }
-}
-
-/// The head's proposals at nuScenes size: top 200 of 10x180x180 scores with many ties.
-pub fn self_check(gpu: &Gpu) -> Result<Check> {
-    let (n, k) = (324_000, 200);
-    let mut rng = Rng::new(101);
-    let scores: Vec<f32> = (0..n).map(|_| rng.below(5000) as f32 / 5000.0).collect();
-    let top = TopK::new(gpu, n, k)?;
-    let st = gpu.upload(&scores, &[n])?;
-    let (it, vt) = (gpu.zeros(&[k], DType::U32)?, gpu.zeros(&[k], DType::F32)?);
-    let passes = top.kernels(gpu, &st, Count::Host(n), &it, &vt)?;
-    let (want, _) = reference::top_k(&scores, k);
-    run_check_u32(gpu, "top_k 200 of [324000]", &passes.kernels(), &[&it], &want)
 }

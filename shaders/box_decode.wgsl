@@ -9,8 +9,9 @@
 //            argmax over the one-hot-masked scores), dims = exp(dim), z_bottom = height - dz / 2,
 //            yaw = atan2(rot0, rot1), keep = (x, y, z_bottom) inside post_center_range (inclusive);
 //            qhs [P, ncls] f32 = H[:, cell];
-// - compact: one thread; det [1 + 11 P] words = count K, then the K kept rows (box 9, score, label) in
-//            proposal order: the frame's one readback.
+// - compact: one thread; det [2 + 11 P] words = count K, then the K kept rows (box 9, score, label) in
+//            proposal order, and in the last word the number of proposals (kept or not) whose box or score
+//            is NaN or infinite: the frame's one readback.
 // reg [P, 10] f32 = center 2, height 1, dim 3, rot 2, vel 2; logits [P, ncls] f32; heat H [ncls, YX] f32.
 // Every buffer is an array of 32-bit words from element 0 (floats through bitcast), so one declaration per
 // binding serves every entry point (each uses a gap-free prefix of the bindings). One thread per proposal
@@ -137,7 +138,14 @@ fn decode(@builtin(global_invocation_id) g: vec3<u32>) {
 @compute @workgroup_size(1)
 fn compact() {
     var kept = 0u;
+    var non_finite = 0u;
     for (var i = 0u; i < p.n; i++) {
+        // A bit test (all exponent bits set): comparisons of NaN may be folded away by the compiler.
+        var bad = false;
+        for (var w = 0u; w < 10u; w++) {
+            bad = bad || (b1[12u * i + w] & 0x7f800000u) == 0x7f800000u;
+        }
+        non_finite += select(0u, 1u, bad);
         if (b1[12u * i + 11u] != 0u) {
             for (var w = 0u; w < 11u; w++) {
                 b2[1u + 11u * kept + w] = b1[12u * i + w];
@@ -146,4 +154,5 @@ fn compact() {
         }
     }
     b2[0] = kept;
+    b2[1u + 11u * p.n] = non_finite;
 }

@@ -54,11 +54,56 @@ impl CameraCalib {
         if !finite {
             return Err(Error::Invalid(format!("{what}: calibration has a NaN or infinite value")));
         }
+        // The shaders read float32: a double beyond its range would become infinite there.
+        finite_f32(&format!("{what}: intrinsics"), self.intrinsics.iter().flatten())?;
+        finite_f32(&format!("{what}: sensor2ego"), self.sensor2ego.iter().flatten())?;
+        finite_f32(&format!("{what}: post_rot"), self.post_rot.iter().flatten())?;
+        finite_f32(&format!("{what}: post_tran"), self.post_tran.iter())?;
         inverse3(&self.intrinsics).map_err(|e| named(e, &format!("{what}: intrinsics")))?;
         inverse3(&self.post_rot).map_err(|e| named(e, &format!("{what}: post_rot")))?;
         inverse_affine(&self.sensor2ego).map_err(|e| named(e, &format!("{what}: sensor2ego")))?;
         Ok(())
     }
+}
+
+/// An error naming `what` when a value is not finite as float32 (NaN, infinite, or beyond ±3.4e38).
+pub fn finite_f32<'a>(what: &str, values: impl IntoIterator<Item = &'a f64>) -> Result<()> {
+    match values.into_iter().find(|&&v| !(v as f32).is_finite()) {
+        Some(v) => Err(Error::Invalid(format!(
+            "{what}: the value {v:e} is not a finite float32 (the GPU's type; |v| must stay below {:e})",
+            f32::MAX
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// How far `RᵀR` may be from the identity (entry-wise) for [`check_rigid`]: loose enough for matrices
+/// written with 6 significant digits, tight enough to catch a scale, a shear or a swapped axis.
+pub const RIGID_TOLERANCE: f64 = 1e-3;
+
+/// Checks that the 4x4 `m` is a rigid transform: last row `0 0 0 1`, rotation part orthonormal within
+/// [`RIGID_TOLERANCE`] with determinant +1 (no reflection). `what` names the matrix in the error.
+pub fn check_rigid(m: &Mat4, what: &str) -> Result<()> {
+    if m[3] != [0.0, 0.0, 0.0, 1.0] {
+        return Err(Error::Invalid(format!("{what}: last row must be 0 0 0 1, got {:?}", m[3])));
+    }
+    let r: Mat3 = std::array::from_fn(|i| std::array::from_fn(|j| m[i][j]));
+    let mut worst = 0.0f64;
+    for i in 0..3 {
+        for j in 0..3 {
+            let dot: f64 = (0..3).map(|k| r[k][i] * r[k][j]).sum();
+            worst = worst.max((dot - if i == j { 1.0 } else { 0.0 }).abs());
+        }
+    }
+    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+        + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
+    if !(worst <= RIGID_TOLERANCE) || det <= 0.0 {
+        return Err(Error::Invalid(format!(
+            "{what}: not a rigid transform (rotation part: |RᵀR - I| up to {worst:.2e}, tolerance {RIGID_TOLERANCE:e}; \
+             determinant {det:.4})"
+        )));
+    }
+    Ok(())
 }
 
 /// `e` (a matrix error) prefixed with what the matrix is: `"{what} is singular ..."`.

@@ -92,23 +92,36 @@ impl DetectionsFile {
         )
     }
 
-    /// Writes the file whole: to a temporary name beside `path`, then renamed over it, so a failure
-    /// leaves no half-written file.
+    /// Writes the file whole or not at all ([`crate::files::write_atomic`]).
     pub fn write(&self, path: &Path) -> Result<()> {
-        let err = |e: std::io::Error| Error::Invalid(format!("{}: {e}", path.display()));
-        let name = path.file_name().ok_or_else(|| Error::Invalid(format!("{}: not a file name", path.display())))?;
-        let tmp = path.with_file_name(format!(".{}.partial", name.to_string_lossy()));
-        fs::write(&tmp, self.to_json()).map_err(err)?;
-        fs::rename(&tmp, path).map_err(|e| {
-            let _ = fs::remove_file(&tmp);
-            err(e)
-        })
+        crate::files::write_bytes(path, self.to_json().as_bytes())
     }
 
-    /// Reads a detections file; an error naming the file for malformed JSON or missing fields.
+    /// Reads a detections file; an error naming the file for malformed JSON, missing fields or a value that
+    /// is not finite as f32 (see [`DetectionsFile::parse`]).
     pub fn read(path: &Path) -> Result<DetectionsFile> {
-        let text = fs::read_to_string(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
-        serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
+        let bytes = fs::read(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        DetectionsFile::parse(&bytes).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
+    }
+
+    /// Parses the bytes of a detections file: JSON as [`DetectionsFile::to_json`] writes it, every box value
+    /// finite as f32 (JSON numbers beyond ±3.4e38 would become infinite) and every score in [0, 1].
+    pub fn parse(bytes: &[u8]) -> Result<DetectionsFile> {
+        let file: DetectionsFile = serde_json::from_slice(bytes).map_err(|e| Error::Invalid(e.to_string()))?;
+        for (i, b) in file.boxes.iter().enumerate() {
+            let values = b.center.iter().chain(&b.size).chain([&b.yaw]).chain(&b.velocity);
+            if !values.chain([&b.score]).all(|v| v.is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "box {i}: a value is not a finite float32 (|v| < 3.4e38): score {}, center {:?}, size {:?}, yaw {}, \
+                     velocity {:?}",
+                    b.score, b.center, b.size, b.yaw, b.velocity
+                )));
+            }
+            if !(0.0..=1.0).contains(&b.score) {
+                return Err(Error::Invalid(format!("box {i}: score {} outside [0, 1]", b.score)));
+            }
+        }
+        Ok(file)
     }
 }
 

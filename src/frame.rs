@@ -16,13 +16,14 @@
 //! order; nothing is truncated or guessed: every mismatch is an error naming the file and field.
 
 use std::fs;
-use std::io::{BufReader, BufWriter, Cursor};
+use std::io::{BufReader, Cursor};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::calib::{Mat3, Mat4};
+use crate::calib::{check_rigid, finite_f32, Mat3, Mat4};
 use crate::error::{Error, Result};
+use crate::files::{path_inside, safe_file_name, write_atomic, write_bytes};
 use crate::model::config::Config;
 
 /// An 8-bit RGB image, row-major `[height, width, 3]`.
@@ -109,6 +110,8 @@ impl PoseJson {
         if !m.iter().flatten().all(|v| v.is_finite()) {
             return Err(Error::Invalid(format!("{what} has a NaN or infinite value")));
         }
+        finite_f32(what, m.iter().flatten())?;
+        check_rigid(&m, what)?;
         Ok(m)
     }
 }
@@ -140,7 +143,7 @@ impl FrameData {
         let json: FrameJson = serde_json::from_str(&text).map_err(|e| file_err(&json_path, e))?;
 
         let f = cfg.lidar.point_features;
-        let points_path = dir.join(&json.points);
+        let points_path = path_inside(dir, &json.points, &format!("{}: points", json_path.display()))?;
         let points = read_points(&points_path, f)?;
 
         let names = &cfg.camera.names;
@@ -168,7 +171,8 @@ impl FrameData {
             if !cam.intrinsics.iter().flatten().all(|v| v.is_finite()) {
                 return Err(Error::Invalid(format!("{what}: intrinsics have a NaN or infinite value")));
             }
-            let image_path = dir.join(&cam.image);
+            finite_f32(&format!("{what}: intrinsics"), cam.intrinsics.iter().flatten())?;
+            let image_path = path_inside(dir, &cam.image, &format!("{what}: image"))?;
             let image = read_image(&image_path)?;
             if [image.height, image.width] != [h, w] {
                 return Err(file_err(
@@ -200,7 +204,8 @@ impl FrameData {
     }
 
     /// Writes the frame as `dir/frame.json`, `dir/points.bin` and `dir/<camera name>.png`, creating
-    /// `dir` if needed.
+    /// `dir` if needed; each file whole or absent, frame.json last (a camera name that is not a safe file
+    /// name is an error before anything is written).
     pub fn write(&self, dir: &Path) -> Result<()> {
         if self.point_features == 0 || !self.points.len().is_multiple_of(self.point_features) {
             return Err(Error::Invalid(format!(
@@ -208,6 +213,9 @@ impl FrameData {
                 self.points.len(),
                 self.point_features
             )));
+        }
+        for cam in &self.cameras {
+            safe_file_name(&cam.name, "camera name")?;
         }
         fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
         let mut cameras = Vec::with_capacity(self.cameras.len());
@@ -224,7 +232,7 @@ impl FrameData {
         }
         let points_path = dir.join("points.bin");
         let bytes: Vec<u8> = self.points.iter().flat_map(|v| v.to_le_bytes()).collect();
-        fs::write(&points_path, bytes).map_err(|e| file_err(&points_path, e))?;
+        write_bytes(&points_path, &bytes)?;
         let json = FrameJson {
             points: "points.bin".into(),
             cameras,
@@ -233,7 +241,7 @@ impl FrameData {
         };
         let json_path = dir.join("frame.json");
         let text = serde_json::to_string_pretty(&json).expect("plain data serialises");
-        fs::write(&json_path, text).map_err(|e| file_err(&json_path, e))
+        write_bytes(&json_path, text.as_bytes())
     }
 
     /// The number of points.
@@ -248,26 +256,37 @@ impl FrameData {
         let json_path = dir.join("frame.json");
         let text = fs::read_to_string(&json_path).map_err(|e| file_err(&json_path, e))?;
         let json: FrameJson = serde_json::from_str(&text).map_err(|e| file_err(&json_path, e))?;
-        let points_path = dir.join(&json.points);
-        let bytes = fs::metadata(&points_path).map_err(|e| file_err(&points_path, e))?.len() as usize;
-        let row = 4 * point_features;
-        if row == 0 || !bytes.is_multiple_of(row) {
-            return Err(file_err(&points_path, format!("has {bytes} bytes, not whole rows of {row} bytes")));
-        }
-        Ok(bytes / row)
+        let points_path = path_inside(dir, &json.points, &format!("{}: points", json_path.display()))?;
+        let bytes = fs::metadata(&points_path).map_err(|e| file_err(&points_path, e))?.len();
+        Ok(points_rows(&points_path, bytes, point_features)? / point_features)
     }
 }
 
-/// Reads float32 little-endian rows of `features` values.
-pub fn read_points(path: &Path, features: usize) -> Result<Vec<f32>> {
-    let bytes = fs::read(path).map_err(|e| file_err(path, e))?;
-    let row = 4 * features;
-    if row == 0 || bytes.len() % row != 0 {
+/// The most points one points file may hold (2^24, about 16.8 million; a nuScenes frame of 10 sweeps
+/// has about 350 000): checked from the file's size before it is read.
+pub const MAX_POINTS: usize = 1 << 24;
+
+/// The values in a points file of `bytes` bytes: an error for partial rows or more than [`MAX_POINTS`].
+fn points_rows(path: &Path, bytes: u64, features: usize) -> Result<usize> {
+    let row = 4 * features as u64;
+    if row == 0 || !bytes.is_multiple_of(row) {
         return Err(file_err(
             path,
-            format!("has {} bytes, not whole rows of {features} float32 values ({row} bytes)", bytes.len()),
+            format!("has {bytes} bytes, not whole rows of {features} float32 values ({row} bytes)"),
         ));
     }
+    if bytes / row > MAX_POINTS as u64 {
+        return Err(file_err(path, format!("holds {} points, more than the limit {MAX_POINTS}", bytes / row)));
+    }
+    Ok((bytes / 4) as usize)
+}
+
+/// Reads float32 little-endian rows of `features` values (at most [`MAX_POINTS`] rows).
+pub fn read_points(path: &Path, features: usize) -> Result<Vec<f32>> {
+    let len = fs::metadata(path).map_err(|e| file_err(path, e))?.len();
+    points_rows(path, len, features)?;
+    let bytes = fs::read(path).map_err(|e| file_err(path, e))?;
+    points_rows(path, bytes.len() as u64, features)?;
     Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
 }
 
@@ -311,7 +330,8 @@ fn decode_jpeg(bytes: &[u8]) -> std::result::Result<RgbImage, String> {
 
 /// Writes an 8-bit RGB PNG.
 pub fn write_png(path: &Path, image: &RgbImage) -> Result<()> {
-    if image.data.len() != image.width * image.height * 3 || image.width == 0 || image.height == 0 {
+    let len = image.width.checked_mul(image.height).and_then(|n| n.checked_mul(3));
+    if len != Some(image.data.len()) || image.width == 0 || image.height == 0 {
         return Err(file_err(
             path,
             format!(
@@ -322,11 +342,16 @@ pub fn write_png(path: &Path, image: &RgbImage) -> Result<()> {
             ),
         ));
     }
-    let file = fs::File::create(path).map_err(|e| file_err(path, e))?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), image.width as u32, image.height as u32);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header().map_err(|e| file_err(path, e))?;
-    writer.write_image_data(&image.data).map_err(|e| file_err(path, e))?;
-    writer.finish().map_err(|e| file_err(path, e))
+    let (width, height) = (u32::try_from(image.width), u32::try_from(image.height));
+    let (Ok(width), Ok(height)) = (width, height) else {
+        return Err(file_err(path, format!("a {}x{} image is too large for PNG", image.width, image.height)));
+    };
+    write_atomic(path, |w| {
+        let mut encoder = png::Encoder::new(w, width, height);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+        writer.write_image_data(&image.data).map_err(std::io::Error::other)?;
+        writer.finish().map_err(std::io::Error::other)
+    })
 }

@@ -8,6 +8,7 @@ pub mod calib;
 pub mod detections;
 pub mod error;
 pub mod eval;
+pub mod files;
 pub mod frame;
 pub mod gpu;
 pub mod model;

@@ -12,7 +12,7 @@ use std::path::PathBuf;
 
 use bevdilation::model::head::Head;
 use bevdilation::model::{Config, Weights};
-use bevdilation::ops::box_decode::{BoxDecode, DecodeTensors, Detections, DET, REG, ROW};
+use bevdilation::ops::box_decode::{det_words, BoxDecode, DecodeTensors, Detections, REG, ROW};
 use bevdilation::reference::box_decode::{decode, Geometry};
 use bevdilation::reference::{compare, Rng, Tol};
 use bevdilation::{DType, Gpu};
@@ -208,7 +208,7 @@ fn box_decode_matches_cpu_twin() {
     let points = gpu.zeros(&[n, 3], DType::F32).unwrap();
     let rows = gpu.zeros(&[n, ROW], DType::U32).unwrap();
     let qhs = gpu.zeros(&[n, ncls], DType::F32).unwrap();
-    let det = gpu.zeros(&[1 + DET * n], DType::U32).unwrap();
+    let det = gpu.zeros(&[det_words(n)], DType::U32).unwrap();
     let t = DecodeTensors { prop: &prop, reg: &reg_t, logits: &logits_t, heat: &heat_t, rows: &rows, qhs: &qhs };
     let ks = [
         bd.split(gpu, &top_t, &prop, &onehot).unwrap(),

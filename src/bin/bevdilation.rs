@@ -9,6 +9,7 @@ use bevdilation::bev_png::{self, BevScene};
 use bevdilation::detections::DetectionsFile;
 use bevdilation::eval::results::{keep_top_scores, Results, Submission, SubmissionBox};
 use bevdilation::eval::{evaluate_files, split_sample_tokens, DetectionConfig};
+use bevdilation::files::{check_output_dir, check_output_file, safe_file_name};
 use bevdilation::frame::FrameData;
 use bevdilation::model::corruption::{Corruption, DepthNoise, DepthNoiseMode, MisalignNoise, Misalignment};
 use bevdilation::model::detector::{Detector, DetectorOptions};
@@ -426,6 +427,10 @@ fn detect_one(args: &DetectArgs, dir: &Path, out: Option<&Path>) -> Result<bool>
     if !dir.is_dir() {
         return Err(Error::Invalid(format!("{}: no such frame directory", dir.display())));
     }
+    // Every output is checked writable before the GPU work.
+    for path in [out, args.dump.as_deref(), args.bev_png.as_deref()].into_iter().flatten() {
+        check_output_file(path)?;
+    }
     let t = Instant::now();
     let frame = FrameData::read(dir, &cfg)?;
     let read_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -462,20 +467,20 @@ fn frame_dirs(root: &Path) -> Result<Vec<PathBuf>> {
 fn detect_many(args: &DetectArgs, root: &Path, out_dir: &Path) -> Result<bool> {
     let cfg = Config::load(&args.config)?;
     let dirs = frame_dirs(root)?;
+    check_output_dir(out_dir)?;
+    // A frame whose files cannot be counted is left out of the sizing: reading it fails the same way,
+    // and that frame alone is reported and skipped.
     let max_points = match args.max_points {
         Some(n) => n,
         None => {
-            let mut n = 0;
-            for d in &dirs {
-                n = n.max(FrameData::count_points(d, cfg.lidar.point_features)?);
-            }
-            n
+            dirs.iter().filter_map(|d| FrameData::count_points(d, cfg.lidar.point_features).ok()).max().unwrap_or(0)
         }
     };
     let sources = dirs
         .iter()
         .map(|dir| FrameSource {
             name: dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            what: "frame directory name",
             load: Box::new(|| FrameData::read(dir, &cfg)),
         })
         .collect();
@@ -493,6 +498,8 @@ fn detect_nuscenes(
     out_dir: &Path,
 ) -> Result<bool> {
     let cfg = Config::load(&args.config)?;
+    frames::check_sweeps(sweeps)?;
+    check_output_dir(out_dir)?;
     let nusc = NuScenes::load(root, version)?;
     let tokens = split_sample_tokens(&nusc, split)?;
     let mut samples: Vec<&Sample> = tokens.iter().filter_map(|t| nusc.sample_by_token(t)).collect();
@@ -503,21 +510,17 @@ fn detect_nuscenes(
         }
     }
     samples.sort_by_key(|s| (scene_rank.iter().position(|t| *t == s.scene_token), s.timestamp));
+    // As with --frames: a sample whose files cannot be counted fails alone when it is built.
     let max_points = match args.max_points {
         Some(n) => n,
-        None => {
-            let mut n = 0;
-            for s in &samples {
-                n = n.max(frames::count_points(&nusc, root, s, sweeps)?);
-            }
-            n
-        }
+        None => samples.iter().filter_map(|s| frames::count_points(&nusc, root, s, sweeps).ok()).max().unwrap_or(0),
     };
     let (nusc, cfg_ref) = (&nusc, &cfg);
     let sources = samples
         .iter()
         .map(|&s| FrameSource {
             name: s.token.clone(),
+            what: "sample token",
             load: Box::new(move || frames::build_frame(nusc, root, s, cfg_ref, sweeps)),
         })
         .collect();
@@ -525,9 +528,11 @@ fn detect_nuscenes(
     run_frames(args, &cfg, sources, max_points, out_dir)
 }
 
-/// One frame of a many-frame run: the name of its output file (without `.json`) and how to build it.
+/// One frame of a many-frame run: the name of its output file (without `.json`), what that name is
+/// (for the error when it cannot be a file name) and how to build it.
 struct FrameSource<'a> {
     name: String,
+    what: &'static str,
     load: Box<dyn Fn() -> Result<FrameData> + 'a>,
 }
 
@@ -542,7 +547,7 @@ fn run_frames(
     max_points: usize,
     out_dir: &Path,
 ) -> Result<bool> {
-    std::fs::create_dir_all(out_dir).map_err(|e| Error::Invalid(format!("{}: {e}", out_dir.display())))?;
+    check_output_dir(out_dir)?;
     let bar = indicatif::ProgressBar::new(sources.len() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta} {msg}")
@@ -555,6 +560,7 @@ fn run_frames(
         let name = &source.name;
         bar.set_message(name.clone());
         let read = (|| -> Result<(FrameData, f64)> {
+            safe_file_name(name, source.what)?;
             let t = Instant::now();
             let frame = (source.load)()?;
             Detector::rig_for(cfg, &frame)?;
@@ -704,6 +710,7 @@ fn print_stdout(text: &str) -> Result<()> {
 }
 
 fn eval(results: &Path, root: &Path, version: &str, split: &str, out: &Path) -> Result<bool> {
+    check_output_dir(out)?;
     let cfg = DetectionConfig::cvpr_2019();
     let (metrics, counts) = evaluate_files(results, root, version, split, &cfg)?;
     println!(
@@ -715,6 +722,7 @@ fn eval(results: &Path, root: &Path, version: &str, split: &str, out: &Path) -> 
 }
 
 fn eval_frames(frames: &Path, detections: &Path, out: &Path) -> Result<bool> {
+    check_output_dir(out)?;
     let cfg = DetectionConfig::cvpr_2019();
     let (metrics, counts) = bevdilation::eval::frames::evaluate(frames, detections, &cfg)?;
     println!(
@@ -742,6 +750,8 @@ fn synth(config: &Path, out: &Path, frames: usize, seed: u64, sweeps: usize, azi
     let cfg = Config::load(config)?;
     let params =
         SynthParams { lidar: LidarParams { sweeps, azimuth_steps, ..LidarParams::default() }, ..Default::default() };
+    params.lidar.validate()?;
+    check_output_dir(out)?;
     let start = std::time::Instant::now();
     let (mut points, mut boxes) = (0, 0);
     for i in 0..frames {
@@ -836,6 +846,7 @@ fn bench(config: &Path, weights: Option<&Path>, opts: &BenchOptions) -> Result<b
 fn write_random_weights(config: &Path, out: &Path, seed: u64) -> Result<bool> {
     use bevdilation::model::dump::{write_safetensors, HostTensor};
     let cfg = Config::load(config)?;
+    check_output_file(out)?;
     let w = Weights::random(&cfg, seed);
     let mut tensors = Vec::new();
     for spec in table(&cfg).into_iter().filter(|s| !s.training_only()) {
@@ -883,6 +894,7 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
         "weights: the tiny config trained on synthetic scenes (built in: configs/bevdilation-tiny-synth.safetensors; \
          100 held-out scenes: mAP 0.483, NDS 0.423, see README.md)"
     );
+    check_output_dir(out)?;
     let t = Instant::now();
     let (frame, gt) = bevdilation::synth::scene_frame(&cfg, seed)?;
     let synth_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -897,7 +909,6 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
         println!("frame report: {warning}");
     }
 
-    std::fs::create_dir_all(out).map_err(|e| Error::Invalid(format!("{}: {e}", out.display())))?;
     let frame_dir = out.join("frame");
     bevdilation::synth::write_frame(&frame_dir, &frame, &gt)?;
     let mut file = DetectionsFile::from_detections(&det, &cfg.classes)?;

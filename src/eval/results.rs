@@ -115,7 +115,7 @@ impl Submission {
     /// Writes the submission as JSON.
     pub fn write(&self, path: &Path) -> Result<()> {
         let text = serde_json::to_string(self).map_err(|e| Error::Data(format!("serialising results: {e}")))?;
-        std::fs::write(path, text).map_err(|e| Error::Data(format!("{}: cannot write: {e}", path.display())))
+        crate::files::write_bytes(path, text.as_bytes())
     }
 
     /// The predictions of the split's samples as evaluation boxes, checked as the devkit's
@@ -252,6 +252,9 @@ impl SubmissionBox {
         }
         if !self.size.iter().all(|&s| s > 0.0) {
             return Err(Error::Data(format!("{}: size {:?} must be positive", at(), self.size)));
+        }
+        if !self.detection_score.is_finite() {
+            return Err(Error::Data(format!("{}: detection_score {} is not finite", at(), self.detection_score)));
         }
         Ok(EvalBox {
             translation: self.translation,

@@ -102,8 +102,7 @@ impl Metrics {
     pub fn write_summary(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| Error::Data(format!("{}: cannot create: {e}", dir.display())))?;
         let path = dir.join("metrics_summary.json");
-        std::fs::write(&path, self.summary_text() + "\n")
-            .map_err(|e| Error::Data(format!("{}: cannot write: {e}", path.display())))
+        crate::files::write_bytes(&path, (self.summary_text() + "\n").as_bytes())
     }
 
     /// The devkit's printout: mAP, the five mean errors, NDS, then a per-class table.

@@ -177,9 +177,9 @@ impl Tensor {
 
     /// A window of `shape` starting `offset` elements after this tensor's start.
     pub fn view(&self, offset: usize, shape: &[usize]) -> Result<Tensor> {
-        let n: usize = shape.iter().product();
+        let n = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
         let start = self.offset + offset;
-        if offset + n > self.numel() {
+        if n.and_then(|n| n.checked_add(offset)).is_none_or(|end| end > self.numel()) {
             return Err(Error::Invalid(format!(
                 "view of {shape:?} at element {offset} does not fit in a tensor of shape {:?}",
                 self.shape
@@ -200,6 +200,15 @@ impl Tensor {
         }
         Ok(Tensor { shape: shape.to_vec(), ..self.clone() })
     }
+}
+
+/// The bytes of a `shape` tensor of `dtype`, an error instead of a wrapped product (a size from a
+/// config, a header or a flag can be anything).
+fn shape_bytes(shape: &[usize], dtype: DType) -> Result<u64> {
+    shape
+        .iter()
+        .try_fold(dtype.size() as u64, |n, &d| n.checked_mul(d as u64))
+        .ok_or_else(|| Error::Invalid(format!("a tensor of shape {shape:?} ({dtype:?}) has more bytes than 2^64")))
 }
 
 impl Gpu {
@@ -298,8 +307,7 @@ impl Gpu {
     }
 
     fn zeros_in(&self, shape: &[usize], dtype: DType, usage: wgpu::BufferUsages, large: bool) -> Result<Tensor> {
-        let n: usize = shape.iter().product();
-        let buffer = self.alloc((n * dtype.size()) as u64, "tensor", usage | USAGE, large)?;
+        let buffer = self.alloc(shape_bytes(shape, dtype)?, "tensor", usage | USAGE, large)?;
         let id = self.stats.allocated(buffer.size(), shape, dtype);
         let lease = Arc::new(Lease { id, stats: self.stats.clone() });
         let storage = Storage {
@@ -314,8 +322,7 @@ impl Gpu {
 
     /// A pooled tensor, placed by [`super::ActivationPool::finish`].
     fn pooled(&self, shape: &[usize], dtype: DType, large: bool) -> Result<Tensor> {
-        let n: usize = shape.iter().product();
-        let bytes = self.buffer_size((n * dtype.size()) as u64, "tensor", large)?;
+        let bytes = self.buffer_size(shape_bytes(shape, dtype)?, "tensor", large)?;
         let placeholder = self.alloc(16, "pooled tensor placeholder", USAGE, false)?;
         let pending =
             Pending { placeholder, device: self.device.clone(), stats: self.stats.clone(), scope: self.scope_label() };
@@ -327,8 +334,8 @@ impl Gpu {
 
     /// A new tensor holding `data` (row-major in `shape`); never pooled.
     pub fn upload<T: Element>(&self, data: &[T], shape: &[usize]) -> Result<Tensor> {
-        let n: usize = shape.iter().product();
-        if n != data.len() {
+        let n = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
+        if n != Some(data.len()) {
             return Err(Error::Invalid(format!("upload: {} values for shape {shape:?}", data.len())));
         }
         let t = self.zeros_dedicated(shape, T::DTYPE)?;

@@ -21,6 +21,46 @@ pub const RESNET_EXPANSION: usize = 4;
 /// (the number of classes) follows them.
 pub const HEAD_BRANCHES: [(&str, usize); 5] = [("center", 2), ("height", 1), ("dim", 3), ("rot", 2), ("vel", 2)];
 
+/// The explicit limits on a config's sizes, checked before any size is derived from them, so that no
+/// product of configured numbers can wrap (every derived size stays far inside 64 bits) and an absurd
+/// size is an error naming its field and limit instead of an allocation failure later.
+pub mod limits {
+    /// Any channel count or width (`*_channels`, `base_width`, `head_conv`, `dcn_groups`), also
+    /// the ResNet's derived stage widths.
+    pub const CHANNELS: usize = 1 << 14;
+    /// Levels or stages of any list (`stages`, `stage_blocks`, `out_stages`, `*_strides`, `*blocks`).
+    pub const LEVELS: usize = 16;
+    /// Blocks per level, layers of a stack (`sbdb.num_layers`, `head.*_fuse_layers`).
+    pub const BLOCKS: usize = 256;
+    /// `classes`.
+    pub const CLASSES: usize = 1024;
+    /// `camera.names` (the camera kernels' limit).
+    pub const CAMERAS: usize = crate::ops::depth_map::MAX_CAMERAS;
+    /// `lidar.point_features`.
+    pub const POINT_FEATURES: usize = 64;
+    /// `lidar.max_points_per_voxel`.
+    pub const POINTS_PER_VOXEL: usize = 1024;
+    /// `lidar.max_voxels` (no more voxels than points a frame may hold).
+    pub const VOXELS: usize = crate::frame::MAX_POINTS;
+    /// Cells along one axis of the LiDAR voxel grid or the camera BEV grid.
+    pub const GRID_AXIS: usize = 1 << 14;
+    /// Cells of the LiDAR sparse grid `(Gz + 1) * Gy * Gx` (voxel keys are u32, one value kept invalid).
+    pub const GRID_CELLS: usize = u32::MAX as usize - 1;
+    /// Either side of an image (`src_size_hw`, `input_size_hw`, the test-time resize).
+    pub const IMAGE_SIDE: usize = 1 << 14;
+    /// Depth bins `len(arange(d0, d1, step))`.
+    pub const DEPTH_BINS: usize = 4096;
+    /// Any stride, downsampling factor, padding, kernel size or small factor (`expand`, `mlp_ratio`,
+    /// `d_conv`, `feature_downsample`, `out_size_factor`, `nms_kernel`).
+    pub const FACTOR: usize = 256;
+    /// `svdb.mamba.d_state`.
+    pub const D_STATE: usize = 1024;
+    /// `head.num_proposals`.
+    pub const PROPOSALS: usize = 1 << 16;
+    /// `svdb.pos_embed_period`.
+    pub const PERIOD: usize = 1 << 20;
+}
+
 /// The whole model configuration, as in `configs/*.json`. Build it with [`Config::load`] or
 /// [`Config::from_json`]: deserializing it directly skips the validation and leaves
 /// [`Config::derived`] empty.
@@ -329,6 +369,10 @@ impl Config {
 struct Problems(Vec<String>);
 
 impl Problems {
+    fn into_error(self) -> Error {
+        let n = self.0.len();
+        Error::Config(format!("{n} problem{}:\n  {}", if n == 1 { "" } else { "s" }, self.0.join("\n  ")))
+    }
     fn add(&mut self, fields: &str, msg: impl AsRef<str>) {
         self.0.push(format!("{fields}: {}", msg.as_ref()));
     }
@@ -337,13 +381,101 @@ impl Problems {
             self.add(fields, "must be positive, got 0");
         }
     }
+    /// Finite as float64 and as float32 (the GPU's type: |v| < 3.4e38).
     fn finite(&mut self, fields: &str, vs: &[f64]) -> bool {
         let ok = vs.iter().all(|v| v.is_finite());
         if !ok {
             self.add(fields, format!("must be finite numbers, got {vs:?}"));
+        } else if !vs.iter().all(|&v| (v as f32).is_finite()) {
+            self.add(fields, format!("must be finite as float32 (|v| < {:e}, the GPU's type), got {vs:?}", f32::MAX));
+            return false;
         }
         ok
     }
+    fn at_most(&mut self, field: &str, v: usize, limit: usize) -> bool {
+        let ok = v <= limit;
+        if !ok {
+            self.add(field, format!("{v} exceeds the limit {limit}"));
+        }
+        ok
+    }
+    /// Each entry of a list at most `limit`, the list at most [`limits::LEVELS`] long.
+    fn list_at_most(&mut self, field: &str, vs: &[usize], limit: usize) {
+        self.at_most(&format!("{field} (length)"), vs.len(), limits::LEVELS);
+        for (i, &v) in vs.iter().enumerate() {
+            self.at_most(&format!("{field}[{i}]"), v, limit);
+        }
+    }
+    /// A count computed in float64 (`value`), checked against `limit` before it becomes an integer.
+    fn count(&mut self, field: &str, value: f64, limit: usize) -> Option<usize> {
+        if value.is_finite() && value <= limit as f64 {
+            Some(value as usize)
+        } else {
+            self.add(field, format!("gives {value:e} cells or bins, more than the limit {limit}"));
+            None
+        }
+    }
+}
+
+/// Every configured size against [`limits`], before anything is derived from them.
+fn check_limits(cfg: &Config, p: &mut Problems) {
+    use limits::*;
+    p.at_most("classes (count)", cfg.classes.len(), CLASSES);
+    let l = &cfg.lidar;
+    p.at_most("lidar.point_features", l.point_features, POINT_FEATURES);
+    p.at_most("lidar.max_points_per_voxel", l.max_points_per_voxel, POINTS_PER_VOXEL);
+    p.at_most("lidar.max_voxels", l.max_voxels, VOXELS);
+    let e = &l.encoder;
+    p.at_most("lidar.encoder.base_channels", e.base_channels, CHANNELS);
+    p.at_most("lidar.encoder.output_channels", e.output_channels, CHANNELS);
+    p.at_most("lidar.encoder.stages (length)", e.stages.len(), LEVELS);
+    for (i, st) in e.stages.iter().enumerate() {
+        let f = format!("lidar.encoder.stages[{i}]");
+        p.at_most(&format!("{f}.channels"), st.channels, CHANNELS);
+        p.at_most(&format!("{f}.basic_blocks"), st.basic_blocks, BLOCKS);
+        if let Some(dc) = st.down_channels {
+            p.at_most(&format!("{f}.down_channels"), dc, CHANNELS);
+        }
+        if let Some(pad) = st.down_padding_zyx {
+            p.list_at_most(&format!("{f}.down_padding_zyx"), &pad, FACTOR);
+        }
+    }
+    let c = &cfg.camera;
+    p.at_most("camera.names (count)", c.names.len(), CAMERAS);
+    p.list_at_most("camera.src_size_hw", &c.src_size_hw, IMAGE_SIDE);
+    p.list_at_most("camera.input_size_hw", &c.input_size_hw, IMAGE_SIDE);
+    p.at_most("camera.fpn_channels", c.fpn_channels, CHANNELS);
+    p.at_most("camera.bev_channels", c.bev_channels, CHANNELS);
+    p.at_most("camera.feature_downsample", c.feature_downsample, FACTOR);
+    let b = &c.backbone;
+    p.at_most("camera.backbone.stem_channels", b.stem_channels, CHANNELS);
+    p.at_most("camera.backbone.base_width", b.base_width, CHANNELS);
+    p.list_at_most("camera.backbone.stage_blocks", &b.stage_blocks, BLOCKS);
+    p.list_at_most("camera.backbone.out_stages", &b.out_stages, LEVELS);
+    let s = &cfg.svdb;
+    p.list_at_most("svdb.img_encoder_blocks", &s.img_encoder_blocks, BLOCKS);
+    p.list_at_most("svdb.img_encoder_strides", &s.img_encoder_strides, FACTOR);
+    p.at_most("svdb.mamba.d_state", s.mamba.d_state, D_STATE);
+    p.at_most("svdb.mamba.d_conv", s.mamba.d_conv, FACTOR);
+    p.at_most("svdb.mamba.expand", s.mamba.expand, FACTOR);
+    p.at_most("svdb.pos_embed_period", s.pos_embed_period, PERIOD);
+    let q = &cfg.sbdb;
+    p.at_most("sbdb.num_layers", q.num_layers, BLOCKS);
+    p.list_at_most("sbdb.blocks", &q.blocks, BLOCKS);
+    p.list_at_most("sbdb.strides", &q.strides, FACTOR);
+    p.at_most("sbdb.channels", q.channels, CHANNELS);
+    p.at_most("sbdb.dcn_groups", q.dcn_groups, CHANNELS);
+    p.at_most("sbdb.mlp_ratio", q.mlp_ratio, FACTOR);
+    p.list_at_most("sbdb.img_encoder_blocks", &q.img_encoder_blocks, BLOCKS);
+    let h = &cfg.head;
+    p.at_most("head.hidden_channels", h.hidden_channels, CHANNELS);
+    p.at_most("head.num_proposals", h.num_proposals, PROPOSALS);
+    p.at_most("head.nms_kernel", h.nms_kernel, FACTOR);
+    p.at_most("head.nms_skip_classes (length)", h.nms_skip_classes.len(), CLASSES);
+    p.at_most("head.dense_fuse_layers", h.dense_fuse_layers, BLOCKS);
+    p.at_most("head.sparse_fuse_layers", h.sparse_fuse_layers, BLOCKS);
+    p.at_most("head.head_conv", h.head_conv, CHANNELS);
+    p.at_most("head.out_size_factor", h.out_size_factor, FACTOR);
 }
 
 /// Number of cells of an axis `[min, max, step]` that must be (nearly) an integer.
@@ -362,10 +494,11 @@ fn grid_cells(p: &mut Problems, field: &str, axis: [f64; 3]) -> usize {
     }
     let g = (hi - lo) / step;
     let n = g.round();
+    let Some(cells) = p.count(field, n, limits::GRID_AXIS) else { return 0 };
     if (g - n).abs() > 1e-6 * n.max(1.0) {
         p.add(field, format!("(max - min) / step = {g} is not a whole number of cells"));
     }
-    n as usize
+    cells
 }
 
 /// Output size of a convolution along one axis, `None` when the window does not fit.
@@ -434,6 +567,11 @@ fn bev_levels(p: &mut Problems, strides_field: &str, strides: &[usize], y: usize
 fn derive(cfg: &Config) -> Result<Derived> {
     let mut p = Problems::default();
     let mut d = Derived::default();
+    // Sizes beyond the limits end the check here: the derivations below multiply them.
+    check_limits(cfg, &mut p);
+    if !p.0.is_empty() {
+        return Err(p.into_error());
+    }
 
     // --- classes, cameras ---
     if cfg.classes.is_empty() {
@@ -461,15 +599,19 @@ fn derive(cfg: &Config) -> Result<Derived> {
                 );
                 grid_ok = false;
             }
-            if vs[a] <= 0.0 {
-                p.add("lidar.voxel_size", format!("{name} must be positive, got {}", vs[a]));
+            if !(vs[a] as f32 > 0.0) {
+                p.add("lidar.voxel_size", format!("{name} must be positive (also as float32), got {}", vs[a]));
                 grid_ok = false;
             }
         }
     }
     if grid_ok {
-        for a in 0..3 {
-            d.lidar_grid_xyz[a] = ((pcr[a + 3] - pcr[a]) / vs[a]).round() as usize;
+        for (a, name) in ["x", "y", "z"].iter().enumerate() {
+            let field = format!("lidar.point_cloud_range, lidar.voxel_size ({name})");
+            match p.count(&field, ((pcr[a + 3] - pcr[a]) / vs[a]).round(), limits::GRID_AXIS) {
+                Some(n) => d.lidar_grid_xyz[a] = n,
+                None => grid_ok = false,
+            }
         }
         if d.lidar_grid_xyz.contains(&0) {
             p.add("lidar.point_cloud_range, lidar.voxel_size", format!("give an empty grid {:?}", d.lidar_grid_xyz));
@@ -478,6 +620,13 @@ fn derive(cfg: &Config) -> Result<Derived> {
     }
     let [gx, gy, gz] = d.lidar_grid_xyz;
     d.sparse_shape = [gz + 1, gy, gx];
+    if grid_ok {
+        grid_ok = p.at_most(
+            "lidar.point_cloud_range, lidar.voxel_size (grid cells (Gz + 1) * Gy * Gx)",
+            (gz + 1) * gy * gx,
+            limits::GRID_CELLS,
+        );
+    }
 
     let e = &l.encoder;
     p.positive("lidar.encoder.base_channels", e.base_channels);
@@ -607,14 +756,22 @@ fn derive(cfg: &Config) -> Result<Derived> {
     p.positive("camera.bev_channels", c.bev_channels);
     p.positive("camera.feature_downsample", c.feature_downsample);
     p.finite("camera.mean_rgb", &c.mean_rgb);
-    if p.finite("camera.std_rgb", &c.std_rgb) && c.std_rgb.iter().any(|&s| s <= 0.0) {
-        p.add("camera.std_rgb", format!("must be positive, got {:?}", c.std_rgb));
+    if p.finite("camera.std_rgb", &c.std_rgb) {
+        // The GPU multiplies by 1 / std in float32.
+        if c.std_rgb.iter().any(|&s| !(s > 0.0 && (1.0f32 / s as f32).is_finite())) {
+            p.add("camera.std_rgb", format!("must be positive with 1 / std finite in float32, got {:?}", c.std_rgb));
+        }
     }
     if p.finite("camera.resize_test", &[c.resize_test]) && h_src > 0 && w_src > 0 && h_in > 0 && w_in > 0 {
         let s = w_in as f64 / w_src as f64 + c.resize_test;
         let (wr, hr) = ((w_src as f64 * s).trunc(), (h_src as f64 * s).trunc());
         d.resize_scale = s;
-        if s <= 0.0 || wr < w_in as f64 || hr < h_in as f64 {
+        if wr > limits::IMAGE_SIDE as f64 || hr > limits::IMAGE_SIDE as f64 {
+            p.add(
+                "camera.resize_test",
+                format!("the test-time resize gives {wr}x{hr} (w x h), a side beyond the limit {}", limits::IMAGE_SIDE),
+            );
+        } else if s <= 0.0 || wr < w_in as f64 || hr < h_in as f64 {
             p.add(
                 "camera.src_size_hw, camera.input_size_hw, camera.resize_test",
                 format!("the test-time resize by {s} gives {wr}x{hr} (w x h), smaller than the input {w_in}x{h_in}"),
@@ -635,9 +792,16 @@ fn derive(cfg: &Config) -> Result<Derived> {
     let mut in_ch = b.stem_channels;
     for (i, &blocks) in b.stage_blocks.iter().enumerate() {
         p.positive(&format!("camera.backbone.stage_blocks[{i}]"), blocks);
-        let planes = b.base_width << i.min(16);
+        let planes = b.base_width << i;
         let stride = if i == 0 { 1 } else { 2 };
         let out = planes * RESNET_EXPANSION;
+        p.at_most(
+            &format!(
+                "camera.backbone.base_width, camera.backbone.stage_blocks (stage {i} width base_width * 2^{i} * 4)"
+            ),
+            out,
+            limits::CHANNELS * 16,
+        );
         d.resnet.push(ResNetStage {
             planes,
             in_channels: in_ch,
@@ -645,7 +809,7 @@ fn derive(cfg: &Config) -> Result<Derived> {
             blocks,
             stride,
             downsample: stride != 1 || in_ch != out,
-            out_stride: 4 << i.min(16),
+            out_stride: 4 << i,
         });
         in_ch = out;
     }
@@ -702,7 +866,7 @@ fn derive(cfg: &Config) -> Result<Derived> {
         if step <= 0.0 || d1 <= d0 || d0 < 0.0 {
             p.add("camera.depth_bins", format!("needs 0 <= d0 < d1 and step > 0, got [{d0}, {d1}, {step}]"));
         } else {
-            d.depth_bins = ((d1 - d0) / step).ceil() as usize;
+            d.depth_bins = p.count("camera.depth_bins", ((d1 - d0) / step).ceil(), limits::DEPTH_BINS).unwrap_or(0);
         }
     }
     d.depth_net_in = c.fpn_channels + LIDAR_INPUT_NET_WIDTHS[2];
@@ -752,7 +916,7 @@ fn derive(cfg: &Config) -> Result<Derived> {
     p.positive("svdb.mamba.d_state", m.d_state);
     p.positive("svdb.mamba.d_conv", m.d_conv);
     p.positive("svdb.mamba.expand", m.expand);
-    if !(m.rms_norm_eps > 0.0 && m.rms_norm_eps.is_finite()) {
+    if !(m.rms_norm_eps > 0.0 && m.rms_norm_eps.is_finite() && m.rms_norm_eps as f32 > 0.0) {
         p.add("svdb.mamba.rms_norm_eps", format!("must be positive, got {}", m.rms_norm_eps));
     }
     let cl = d.lidar_channels;
@@ -878,8 +1042,7 @@ fn derive(cfg: &Config) -> Result<Derived> {
     if p.0.is_empty() {
         Ok(d)
     } else {
-        let n = p.0.len();
-        Err(Error::Config(format!("{n} problem{}:\n  {}", if n == 1 { "" } else { "s" }, p.0.join("\n  "))))
+        Err(p.into_error())
     }
 }
 

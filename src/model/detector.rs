@@ -199,7 +199,16 @@ impl Detector {
         max_points: usize,
         options: DetectorOptions,
     ) -> Result<Detector> {
+        if max_points > crate::frame::MAX_POINTS {
+            return Err(Error::Invalid(format!(
+                "max_points {max_points} exceeds the limit {} points per frame",
+                crate::frame::MAX_POINTS
+            )));
+        }
         let storage = if options.weights_f16 { WeightStorage::F16 } else { weights.weight_storage() };
+        if storage == WeightStorage::F16 {
+            crate::model::params::check_f16_range(weights, &crate::model::weights::table(&cfg))?;
+        }
         let stored = StoredAs { params: weights, storage };
         let weights: &dyn Params = &stored;
         let f = cfg.lidar.point_features;
@@ -599,7 +608,8 @@ impl Detector {
         let words = self.frame_readback.read(gpu)?;
         let (report, detections) = words.split_at(self.report_words);
         let mut d = Detections::from_words(detections)?;
-        d.report = FrameReport::from_words(points, report);
+        d.report =
+            FrameReport { non_finite_outputs: d.report.non_finite_outputs, ..FrameReport::from_words(points, report) };
         Ok(d)
     }
 

@@ -6,11 +6,9 @@
 //! bytes, then the little-endian data, tensors back to back in the header's (sorted) name order.
 
 use std::collections::BTreeMap;
-use std::fs;
-use std::io::Write;
 use std::path::Path;
 
-use crate::error::{shape_err, Error, Result};
+use crate::error::{shape_err, Result};
 
 /// A tensor's values on the host: float32 or int32 (coordinates, labels, masks, keys).
 #[derive(Clone, Debug, PartialEq)]
@@ -83,9 +81,8 @@ pub fn coords_order(coords: &HostTensor) -> Result<Vec<usize>> {
 }
 
 /// Writes `tensors` (distinct names) to one safetensors file at `path`; an error names the file.
-/// The file is written to a temporary name beside `path` and renamed, so nothing is left half-written.
+/// The file is written whole or not at all ([`crate::files::write_atomic`]).
 pub fn write_safetensors(path: &Path, tensors: &[HostTensor]) -> Result<()> {
-    let file_err = |e: &dyn std::fmt::Display| Error::Invalid(format!("{}: {e}", path.display()));
     let mut by_name = BTreeMap::new();
     for t in tensors {
         if t.shape.iter().product::<usize>() != t.len() {
@@ -116,17 +113,10 @@ pub fn write_safetensors(path: &Path, tensors: &[HostTensor]) -> Result<()> {
     }
     let mut json = serde_json::Value::Object(header).to_string().into_bytes();
     json.resize(json.len().next_multiple_of(8), b' ');
-    let tmp = path.with_extension("safetensors.partial");
-    let write = || -> std::io::Result<()> {
-        let mut f = std::io::BufWriter::new(fs::File::create(&tmp)?);
+    crate::files::write_atomic(path, |f| {
         f.write_all(&(json.len() as u64).to_le_bytes())?;
         f.write_all(&json)?;
-        f.write_all(&data)?;
-        f.into_inner().map_err(|e| e.into_error())?.sync_all()
-    };
-    if let Err(e) = write().and_then(|()| fs::rename(&tmp, path)) {
-        let _ = fs::remove_file(&tmp);
-        return Err(file_err(&e));
-    }
+        f.write_all(&data)
+    })?;
     Ok(())
 }

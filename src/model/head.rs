@@ -15,7 +15,7 @@ use super::params::{batch_norm, shaped, Params};
 use crate::calib::CameraCalib;
 use crate::error::{shape_err, Result};
 use crate::gpu::{DType, Gpu, Kernel, Tensor};
-use crate::ops::box_decode::{self, BoxDecode, DecodeTensors, Detections, DET, REG, ROW};
+use crate::ops::box_decode::{self, det_words, BoxDecode, DecodeTensors, Detections, REG, ROW};
 use crate::ops::conv2d::{Conv2d, Conv2dDesc};
 use crate::ops::elementwise::{self, Act};
 use crate::ops::gemm::Linear;
@@ -353,7 +353,7 @@ impl Head {
         let qhs = z(&[n, ncls])?;
         let t = DecodeTensors { prop: &prop, reg: &reg, logits: &logits, heat: &heat, rows: &rows, qhs: &qhs };
         after.push(self.decode.decode(gpu, t)?);
-        let detections = zu(&[1 + DET * n])?;
+        let detections = zu(&[det_words(n)])?;
         after.push(self.decode.compact(gpu, &rows, &detections)?);
         keep.extend([cat, onehot, lidar_cells, reg_mid, points, cls_mid]);
         let passes = Passes::chain(vec![Passes::new(list, vec![]), topk, Passes::new(after, keep)]);

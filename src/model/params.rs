@@ -90,6 +90,29 @@ pub fn folded_conv(
 pub fn conv_bn(gpu: &Gpu, p: &dyn Params, conv: &str, bn: Option<(&str, f32)>, desc: Conv2dDesc) -> Result<Conv2d> {
     let (weight, bias) = folded_conv(p, conv, bn, desc)?;
     Conv2d::new_stored(gpu, desc, &weight, bias.as_deref(), MatmulCore::for_gpu(gpu), p.weight_storage())
+        .map_err(|e| Error::Invalid(format!("weights: `{conv}.weight` (BatchNorm folded in): {e}")))
+}
+
+/// Checks that the matrix-product weights of `table` (Linear, convolutions) that `p` holds fit f16,
+/// naming the first tensor holding a finite value beyond ±65504 (it would become infinite there).
+pub fn check_f16_range(p: &dyn Params, table: &[super::TensorSpec]) -> Result<()> {
+    use super::Layout::*;
+    for spec in table {
+        if !matches!(spec.layout, SpConv3d | Conv2d | ConvTranspose2d | Conv1d | Linear) || !p.contains(&spec.key) {
+            continue;
+        }
+        let (_, data) = p.tensor(&spec.key)?;
+        if let Some((i, v)) =
+            data.iter().enumerate().find(|(_, v)| v.is_finite() && half::f16::from_f32(**v).is_infinite())
+        {
+            return Err(Error::Invalid(format!(
+                "weights: `{}` element {i} is {v:e}, beyond f16's range (|w| <= 65504): it cannot be stored as f16 \
+                 (drop --f16-weights)",
+                spec.key
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// In-memory tensors by key.

@@ -448,6 +448,12 @@ impl SyntheticFrame {
     /// noise); features x, y, z, intensity 0..255, time lag 0..0.5 s (extra features uniform 0..1).
     /// Images uniform in 0..255 at the network input size, one per camera of [`synthetic_cameras`].
     pub fn new(cfg: &Config, n: usize, seed: u64) -> Result<SyntheticFrame> {
+        if n > crate::frame::MAX_POINTS {
+            return Err(crate::Error::Invalid(format!(
+                "{n} synthetic points exceed the limit {} points per frame",
+                crate::frame::MAX_POINTS
+            )));
+        }
         let mut rng = Rng::new(seed);
         let r = cfg.lidar.point_cloud_range.map(|v| v as f32);
         let f = cfg.lidar.point_features;

@@ -2,8 +2,9 @@
 //! (non-finite points, points outside the range, voxels over `max_voxels` and their points, points over
 //! `max_points_per_voxel`), the sparse encoder's dropped output sites and the SVDB dilation's counters.
 //!
-//! The counters are copied on the GPU into the words just before the detections, so the report comes
-//! back in the frame's one readback (`Detector::detect` fills `Detections::report`). Nothing is
+//! The counters are copied on the GPU into the words just before the detections (the count of
+//! non-finite outputs is the detections' own last word), so the report comes back in the frame's one
+//! readback (`Detector::detect` fills `Detections::report`). Nothing is
 //! dropped silently: a frame with more points than the detector's `max_points` is an error, not a
 //! truncation, so it has no counter here.
 
@@ -28,6 +29,9 @@ pub struct FrameReport {
     pub encoder_sites_dropped: u32,
     /// The SVDB dilation: voxels after it, cells added, foreground cells, added cells over capacity.
     pub dilation: DilateStats,
+    /// Proposals whose decoded box or score came out NaN or infinite on the GPU (counted by the
+    /// compaction over every proposal, kept or not: a NaN centre fails the range test and would vanish).
+    pub non_finite_outputs: u32,
 }
 
 impl FrameReport {
@@ -47,6 +51,7 @@ impl FrameReport {
                 over_capacity: word(d + 3),
                 off_grid: word(d + 4),
             },
+            non_finite_outputs: 0,
         }
     }
 
@@ -68,6 +73,7 @@ impl FrameReport {
         say(v.points_over_max_per_voxel, "points over max_points_per_voxel left out of their voxel's mean");
         say(self.encoder_sites_dropped, "sparse encoder output sites dropped past capacity");
         say(self.dilation.over_capacity, "SVDB dilated voxels dropped past capacity");
+        say(self.non_finite_outputs, "proposals with a NaN or infinite box or score: the outputs are not finite");
         out
     }
 }

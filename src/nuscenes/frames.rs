@@ -38,7 +38,8 @@ use std::path::Path;
 
 use crate::calib::{inverse_affine, mul4, Mat3, Mat4};
 use crate::error::{Error, Result};
-use crate::frame::{read_image, read_points, CameraView, FrameData};
+use crate::files::path_inside;
+use crate::frame::{read_image, read_points, CameraView, FrameData, MAX_POINTS};
 use crate::model::config::Config;
 
 use super::quaternion::{rotation_matrix, Quat};
@@ -97,9 +98,26 @@ fn remove_close(points: &[f32]) -> Vec<f32> {
         .collect()
 }
 
+/// The most earlier LiDAR readings a frame may join (the original uses 10; nuScenes LiDAR runs at 20 Hz,
+/// so 100 readings span 5 s).
+pub const MAX_SWEEPS: usize = 100;
+
+/// An error naming the limit when `sweeps` exceeds [`MAX_SWEEPS`].
+pub fn check_sweeps(sweeps: usize) -> Result<()> {
+    if sweeps > MAX_SWEEPS {
+        return Err(Error::Invalid(format!("sweeps {sweeps} exceeds the limit {MAX_SWEEPS} earlier LiDAR readings")));
+    }
+    Ok(())
+}
+
+/// The file of a sample_data record, confined to the dataset root.
+fn data_path(root: &Path, d: &SampleData) -> Result<std::path::PathBuf> {
+    path_inside(root, &d.filename, &format!("sample_data {}: filename", d.token))
+}
+
 /// The LIDAR_TOP readings before `key`, newest first, at most `sweeps` (the converter's `max_sweeps` walk).
 pub fn sweep_readings<'a>(nusc: &'a NuScenes, key: &SampleData, sweeps: usize) -> Vec<&'a SampleData> {
-    let mut out = Vec::with_capacity(sweeps);
+    let mut out = Vec::with_capacity(sweeps.min(MAX_SWEEPS));
     let mut prev = key.prev.as_str();
     while out.len() < sweeps && !prev.is_empty() {
         let Some(i) = nusc.find("sample_data", prev) else { break };
@@ -113,18 +131,19 @@ pub fn sweep_readings<'a>(nusc: &'a NuScenes, key: &SampleData, sweeps: usize) -
 /// An upper bound of the points of a sample's frame from the files' sizes alone (to size a detector before
 /// building frames); a missing file is an error naming it.
 pub fn count_points(nusc: &NuScenes, root: &Path, sample: &Sample, sweeps: usize) -> Result<usize> {
+    check_sweeps(sweeps)?;
     let key = key_reading(nusc, sample, "LIDAR_TOP")?;
     let rows = |d: &SampleData| -> Result<usize> {
-        let path = root.join(&d.filename);
+        let path = data_path(root, d)?;
         let len = std::fs::metadata(&path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?.len();
         Ok(len as usize / (4 * PCD_FEATURES))
     };
     let key_rows = rows(key)?;
     let readings = sweep_readings(nusc, key, sweeps);
     if readings.is_empty() {
-        return Ok(key_rows * (1 + sweeps));
+        return Ok(key_rows.saturating_mul(1 + sweeps));
     }
-    readings.iter().try_fold(key_rows, |n, d| Ok(n + rows(d)?))
+    readings.iter().try_fold(key_rows, |n, d| Ok(n.saturating_add(rows(d)?)))
 }
 
 /// The frame of `sample` for `cfg` with up to `sweeps` earlier LiDAR readings (the original: 10), files read
@@ -136,13 +155,14 @@ pub fn build_frame(nusc: &NuScenes, root: &Path, sample: &Sample, cfg: &Config, 
             cfg.name, cfg.lidar.point_features
         )));
     }
+    check_sweeps(sweeps)?;
     let key = key_reading(nusc, sample, "LIDAR_TOP")?;
     let lidar2ego = sensor2ego(nusc, key);
     let lidarego2global = ego2global(nusc, key);
     let global2lidar = inverse_affine(&mul4(&lidarego2global, &lidar2ego))
         .map_err(|e| Error::Data(format!("LIDAR_TOP reading {}: pose {e}", key.token)))?;
 
-    let mut points = read_points(&root.join(&key.filename), PCD_FEATURES)?;
+    let mut points = read_points(&data_path(root, key)?, PCD_FEATURES)?;
     for p in points.chunks_exact_mut(PCD_FEATURES) {
         p[4] = 0.0;
     }
@@ -155,7 +175,7 @@ pub fn build_frame(nusc: &NuScenes, root: &Path, sample: &Sample, cfg: &Config, 
         }
     }
     for sweep in readings {
-        let mut rows = remove_close(&read_points(&root.join(&sweep.filename), PCD_FEATURES)?);
+        let mut rows = remove_close(&read_points(&data_path(root, sweep)?, PCD_FEATURES)?);
         let sweep2lidar = mul4(&global2lidar, &mul4(&ego2global(nusc, sweep), &sensor2ego(nusc, sweep)));
         transform_rows(&mut rows, &sweep2lidar);
         let lag = (key_time - sweep.timestamp as f64 / 1e6) as f32;
@@ -186,7 +206,7 @@ pub fn build_frame(nusc: &NuScenes, root: &Path, sample: &Sample, cfg: &Config, 
                 )))
             }
         };
-        let path = root.join(&data.filename);
+        let path = data_path(root, data)?;
         let image = read_image(&path)?;
         if [image.height, image.width] != [h, w] {
             return Err(Error::Invalid(format!(
@@ -203,6 +223,13 @@ pub fn build_frame(nusc: &NuScenes, root: &Path, sample: &Sample, cfg: &Config, 
             ego2global: Some(ego2global(nusc, data)),
             image,
         });
+    }
+    if points.len() / PCD_FEATURES > MAX_POINTS {
+        return Err(Error::Invalid(format!(
+            "sample {}: {} points with its sweeps, more than the limit {MAX_POINTS}",
+            sample.token,
+            points.len() / PCD_FEATURES
+        )));
     }
     Ok(FrameData {
         points,

@@ -274,7 +274,40 @@ impl NuScenes {
             data_sensor: Vec::new(),
         };
         nusc.build_index()?;
+        nusc.check_poses()?;
         Ok(nusc)
+    }
+
+    /// Every ego pose and sensor calibration has finite values and a non-zero rotation quaternion. The
+    /// devkit (pyquaternion) turns a zero quaternion into a zero "rotation" matrix, which collapses every
+    /// point and image ray: an error here, as in `frame.json`. (Annotation quaternions are not checked:
+    /// the devkit only takes their yaw, 0 for a zero quaternion, as [`quaternion::yaw`] does.)
+    fn check_poses(&self) -> Result<()> {
+        let records = self.ego_pose.iter().map(|p| ("ego_pose", &p.token, &p.translation, &p.rotation));
+        let sensors =
+            self.calibrated_sensor.iter().map(|c| ("calibrated_sensor", &c.token, &c.translation, &c.rotation));
+        for (table, token, t, q) in records.chain(sensors) {
+            let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(norm.is_finite() && norm > 0.0) {
+                return Err(Error::Data(format!(
+                    "{table}.json: record {token}: rotation {q:?} is not a finite non-zero quaternion"
+                )));
+            }
+            if !t.iter().all(|v| (*v as f32).is_finite()) {
+                return Err(Error::Data(format!(
+                    "{table}.json: record {token}: translation {t:?} is not finite as float32 (|v| < 3.4e38)"
+                )));
+            }
+        }
+        for c in &self.calibrated_sensor {
+            if !c.camera_intrinsic.iter().flatten().all(|v| (*v as f32).is_finite()) {
+                return Err(Error::Data(format!(
+                    "calibrated_sensor.json: record {}: camera_intrinsic is not finite as float32",
+                    c.token
+                )));
+            }
+        }
+        Ok(())
     }
 
     fn build_index(&mut self) -> Result<()> {

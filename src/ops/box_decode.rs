@@ -23,6 +23,12 @@ pub const ROW: usize = 12;
 /// Words per detection in the compacted buffer: box 9, score, label.
 pub const DET: usize = 11;
 
+/// Words of the compacted buffer for `n` proposals: the count, room for `n` detections, then the number
+/// of proposals with a non-finite box or score.
+pub const fn det_words(n: usize) -> usize {
+    2 + DET * n
+}
+
 /// The launchers for `n` proposals of `ncls` classes on a `Y x X` map.
 #[derive(Clone, Debug)]
 pub struct BoxDecode {
@@ -138,10 +144,11 @@ impl BoxDecode {
         self.kernel(gpu, "decode", &[prop, reg, logits, heat, rows, qhs], self.n)
     }
 
-    /// `det [1 + 11 n]` u32: the count, then the kept rows (box, score, label) in proposal order.
+    /// `det [2 + 11 n]` u32 ([`det_words`]): the count, then the kept rows (box, score, label) in proposal
+    /// order; the last word counts the proposals whose box or score is NaN or infinite.
     pub fn compact(&self, gpu: &Gpu, rows: &Tensor, det: &Tensor) -> Result<Kernel> {
         check(rows, DType::U32, &[self.n, ROW], "rows")?;
-        check(det, DType::U32, &[1 + DET * self.n], "det")?;
+        check(det, DType::U32, &[det_words(self.n)], "det")?;
         let pipeline = gpu.pipeline(&SHADER, "compact", &[])?;
         gpu.kernel(format!("{OP}.compact {}", self.n), pipeline, &self.params, &[rows, det], gpu.grid(1)?)
     }
@@ -171,13 +178,15 @@ pub struct Detections {
 }
 
 impl Detections {
-    /// Parses the words of a compacted buffer.
+    /// Parses the words of a compacted buffer ([`det_words`]); the count of non-finite proposals goes to
+    /// `report.non_finite_outputs`.
     pub fn from_words(words: &[u32]) -> Result<Detections> {
         let k = *words.first().unwrap_or(&0) as usize;
-        if words.is_empty() || words.len() < 1 + DET * k {
+        if words.len() < DET.saturating_mul(k).saturating_add(2) {
             return shape_err(OP, format!("{} words cannot hold {k} detections", words.len()));
         }
         let mut d = Detections::default();
+        d.report.non_finite_outputs = words[words.len() - 1];
         for row in words[1..1 + DET * k].chunks_exact(DET) {
             d.boxes.push(std::array::from_fn(|j| f32::from_bits(row[j])));
             d.scores.push(f32::from_bits(row[9]));

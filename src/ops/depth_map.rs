@@ -72,6 +72,11 @@ impl DepthMap {
                 }
                 cam_words.push((cam.post_tran[r] as f32).to_bits());
             }
+            if cam_words.iter().any(|&w| !f32::from_bits(w).is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "{OP}: camera {i}: the projection K * inverse(sensor2ego) overflows float32"
+                )));
+            }
         }
         Ok(DepthMap { ncam: cams.len(), input_hw, depth: d, cam_words })
     }

@@ -168,7 +168,7 @@ impl WeightStorage {
     pub fn upload(self, gpu: &Gpu, data: &[f32], shape: &[usize]) -> Result<Tensor> {
         match self {
             WeightStorage::F32 => gpu.upload(data, shape),
-            WeightStorage::F16 => gpu.upload(&to_f16(data), shape),
+            WeightStorage::F16 => gpu.upload(&checked_f16(data)?, shape),
         }
     }
 
@@ -201,6 +201,19 @@ impl WeightStorage {
 /// keep what bits they can, NaN stays NaN (`half::f16::from_f32`; edge cases in tests/f16_weights.rs).
 pub fn to_f16(data: &[f32]) -> Vec<half::f16> {
     data.iter().map(|&v| half::f16::from_f32(v)).collect()
+}
+
+/// [`to_f16`], an error when a finite value overflows to ±inf (|v| ≥ 65520): such a weight needs f32
+/// storage.
+pub fn checked_f16(data: &[f32]) -> Result<Vec<half::f16>> {
+    let h = to_f16(data);
+    match data.iter().zip(&h).position(|(v, h)| v.is_finite() && h.is_infinite()) {
+        Some(i) => Err(Error::Invalid(format!(
+            "a weight value {:e} (element {i}) overflows f16 (|w| <= 65504): store these weights as f32 (no --f16-weights)",
+            data[i]
+        ))),
+        None => Ok(h),
+    }
 }
 
 /// Where a residual is added: before the activation (`relu(bn(conv(x)) + x)`) or after it.

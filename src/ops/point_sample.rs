@@ -56,6 +56,9 @@ impl PointSample {
                 cam_words.extend(cam.post_rot[r].map(f));
                 cam_words.push(f(cam.post_tran[r]));
             }
+            if cam_words.iter().any(|&w| !f32::from_bits(w).is_finite()) {
+                return Err(Error::Invalid(format!("{OP}: camera {i}: inverse(sensor2ego) overflows float32")));
+            }
         }
         Ok(PointSample { ncam: cams.len(), downsample: feature_downsample as f32, cam_words })
     }

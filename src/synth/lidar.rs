@@ -40,6 +40,22 @@ pub struct LidarParams {
     pub range_noise: f64,
 }
 
+impl LidarParams {
+    /// Checks that a scan fits: at most `beams * azimuth_steps * sweeps` returns, which must not exceed
+    /// [`crate::frame::MAX_POINTS`]; an error names the fields and the limit.
+    pub fn validate(&self) -> crate::Result<()> {
+        let max = crate::frame::MAX_POINTS;
+        let rays = self.beams.checked_mul(self.azimuth_steps).and_then(|n| n.checked_mul(self.sweeps));
+        if rays.is_none_or(|n| n > max) {
+            return Err(crate::Error::Invalid(format!(
+                "synthetic LiDAR: beams {} x azimuth_steps {} x sweeps {} returns exceed the point limit {max}",
+                self.beams, self.azimuth_steps, self.sweeps
+            )));
+        }
+        Ok(())
+    }
+}
+
 impl Default for LidarParams {
     fn default() -> Self {
         LidarParams {

@@ -51,7 +51,7 @@ impl GroundTruth {
     /// Writes `path` (pretty JSON).
     pub fn write(&self, path: &Path) -> Result<()> {
         let text = serde_json::to_string_pretty(self).expect("plain data serialises");
-        fs::write(path, text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
+        crate::files::write_bytes(path, text.as_bytes())
     }
 
     pub fn read(path: &Path) -> Result<GroundTruth> {
@@ -74,6 +74,7 @@ pub fn scene_frame(cfg: &Config, seed: u64) -> Result<(FrameData, GroundTruth)> 
 
 /// A random scene for `cfg` from `seed`, seen with `params`.
 pub fn synth_frame(cfg: &Config, params: &SynthParams, seed: u64) -> Result<(FrameData, GroundTruth)> {
+    params.lidar.validate()?;
     let mut scene_params = params.scene.clone();
     scene_params.history = scene_params.history.max(params.lidar.sweep_interval * params.lidar.sweeps as f64);
     let scene = Scene::random(cfg, &scene_params, seed)?;

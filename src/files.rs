@@ -24,8 +24,8 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::Invalid(format!("{}: {e}", path.display()))
 }
 
-/// `path` with every symlink of its last component followed (a dangling link's target too, so the
-/// file is created where the link points).
+/// `path` with every symlink of its last component followed, for a path that does not exist (a
+/// dangling link's target, so that the file is created where the link points).
 fn resolve_symlinks(path: &Path) -> Result<PathBuf> {
     let mut p = path.to_path_buf();
     for _ in 0..MAX_SYMLINKS {
@@ -68,21 +68,13 @@ fn temp_path(target: &Path) -> Result<PathBuf> {
 /// its target is written, the link stays. An existing destination that is not a regular file (FIFO,
 /// character device, `/dev/stdout`) is opened and written directly. Errors name `path`.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&mut dyn Write) -> io::Result<()>) -> Result<()> {
-    let target = resolve_symlinks(path)?;
-    let existing = match fs::metadata(&target) {
-        Ok(m) => Some(m),
-        Err(e) if e.kind() == io::ErrorKind::NotFound => None,
-        Err(e) => return Err(io_err(path, e)),
-    };
-    if let Some(m) = &existing {
-        if m.is_dir() {
-            return Err(io_err(path, "is a directory"));
-        }
-        if !m.is_file() {
-            let mut f = fs::OpenOptions::new().write(true).open(&target).map_err(|e| io_err(path, e))?;
+    let (target, existing) = match destination(path)? {
+        Destination::Direct => {
+            let mut f = fs::OpenOptions::new().write(true).open(path).map_err(|e| io_err(path, e))?;
             return write(&mut f).and_then(|()| f.flush()).map_err(|e| io_err(path, e));
         }
-    }
+        Destination::Replace { target, existing } => (target, existing),
+    };
     let tmp = temp_path(&target)?;
     // create_new: never write through something planted at the temporary name.
     let file = fs::OpenOptions::new().write(true).create_new(true).open(&tmp).map_err(|e| io_err(path, e))?;
@@ -100,6 +92,31 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&mut dyn Write) -> io::Resul
         let _ = fs::remove_file(&tmp);
         io_err(path, e)
     })
+}
+
+/// How [`write_atomic`] writes a path.
+enum Destination {
+    /// An existing FIFO, device or socket (also through a link such as `/dev/stdout`): opened and written.
+    Direct,
+    /// A regular file, existing or not, at `target` (symlinks resolved): a temporary file renamed over it.
+    Replace { target: PathBuf, existing: Option<fs::Metadata> },
+}
+
+fn destination(path: &Path) -> Result<Destination> {
+    // fs::metadata follows links the way the kernel does (also /proc/self/fd links to pipes).
+    match fs::metadata(path) {
+        Ok(m) if m.is_dir() => Err(io_err(path, "is a directory")),
+        Ok(m) if !m.is_file() => Ok(Destination::Direct),
+        Ok(m) => {
+            let target = fs::canonicalize(path).map_err(|e| io_err(path, e))?;
+            Ok(Destination::Replace { target, existing: Some(m) })
+        }
+        // A new file, or a dangling link: created where the link points.
+        Err(e) if e.kind() == io::ErrorKind::NotFound => {
+            Ok(Destination::Replace { target: resolve_symlinks(path)?, existing: None })
+        }
+        Err(e) => Err(io_err(path, e)),
+    }
 }
 
 /// [`write_atomic`] of a byte string.
@@ -125,12 +142,10 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
 /// directly (nothing to check without opening it, which would block on a FIFO), anything else needs
 /// a writable existing folder (not created here: a mistyped folder is reported, not made).
 pub fn check_output_file(path: &Path) -> Result<()> {
-    let target = resolve_symlinks(path)?;
-    match fs::metadata(&target) {
-        Ok(m) if m.is_dir() => return Err(io_err(path, "is a directory")),
-        Ok(m) if !m.is_file() => return Ok(()),
-        _ => {}
-    }
+    let target = match destination(path)? {
+        Destination::Direct => return Ok(()),
+        Destination::Replace { target, .. } => target,
+    };
     let dir = parent_dir(&target);
     if !dir.is_dir() {
         return Err(io_err(path, format!("the folder {} does not exist", dir.display())));

@@ -330,7 +330,7 @@ fn config_sizes_beyond_their_limits_are_errors_naming_field_and_limit() {
     let cases: Vec<(&str, Box<dyn FnOnce(&mut serde_json::Value)>)> = vec![
         ("svdb.mamba.expand", Box::new(|v| v["svdb"]["mamba"]["expand"] = serde_json::json!(1u64 << 62))),
         ("camera.depth_bins", Box::new(|v| v["camera"]["depth_bins"][2] = serde_json::json!(1e-300))),
-        ("lidar.voxel_size", Box::new(|v| v["lidar"]["voxel_size"][0] = serde_json::json!(1e-300))),
+        ("lidar.voxel_size", Box::new(|v| v["lidar"]["voxel_size"][0] = serde_json::json!(1e-30))),
         ("lidar.max_voxels", Box::new(|v| v["lidar"]["max_voxels"] = serde_json::json!(u64::MAX))),
         (
             "camera.backbone.base_width",
@@ -618,8 +618,11 @@ fn a_non_rigid_sensor2ego_is_an_error_naming_the_camera() {
     for (why, edit) in [
         (
             "scaled",
-            Box::new(|m: &mut serde_json::Value| m[0][0] = serde_json::json!(m[0][0].as_f64().unwrap() * 2.0))
-                as Box<dyn Fn(&mut serde_json::Value)>,
+            Box::new(|m: &mut serde_json::Value| {
+                for r in 0..3 {
+                    m[r][0] = serde_json::json!(m[r][0].as_f64().unwrap() * 2.0);
+                }
+            }) as Box<dyn Fn(&mut serde_json::Value)>,
         ),
         ("sheared", Box::new(|m| m[0][1] = serde_json::json!(m[0][1].as_f64().unwrap() + 0.3))),
         (
@@ -676,4 +679,22 @@ fn conv_transpose2d_without_subgroups() {
         let tol = Tol { abs: 1e-5 * (cin as f32 + 1.0), rel: 1e-5 };
         common::assert_close(gpu, &out, &want, tol, &format!("portable deconv {cin}->{cout} s{s} {h}x{w}"));
     }
+}
+
+/// A link to a pipe (as `/dev/stdout` is, through `/proc/self/fd/1`) is written directly: the data comes
+/// out of the pipe and the link stays. (A link in a scratch folder, so a regression replaces nothing of
+/// the system's.)
+#[test]
+fn an_output_link_to_stdout_writes_into_the_pipe() {
+    let tmp = Scratch::new("robust-stdout");
+    let link = tmp.path("stdout");
+    std::os::unix::fs::symlink("/proc/self/fd/1", &link).unwrap();
+    let config = root().join(TINY);
+    let o = run(&["weights", "--config", s(&config), "--write-random", s(&link)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let n = u64::from_le_bytes(o.stdout[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&o.stdout[8..8 + n]).unwrap();
+    assert!(header.as_object().unwrap().len() > 10, "a safetensors header came through the pipe");
+    assert!(fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+    assert_eq!(tmp.files(), ["stdout"]);
 }

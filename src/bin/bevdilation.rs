@@ -467,7 +467,6 @@ fn frame_dirs(root: &Path) -> Result<Vec<PathBuf>> {
 fn detect_many(args: &DetectArgs, root: &Path, out_dir: &Path) -> Result<bool> {
     let cfg = Config::load(&args.config)?;
     let dirs = frame_dirs(root)?;
-    check_output_dir(out_dir)?;
     // A frame whose files cannot be counted is left out of the sizing: reading it fails the same way,
     // and that frame alone is reported and skipped.
     let max_points = match args.max_points {

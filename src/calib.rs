@@ -97,7 +97,7 @@ pub fn check_rigid(m: &Mat4, what: &str) -> Result<()> {
     }
     let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
         + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
-    if !(worst <= RIGID_TOLERANCE) || det <= 0.0 {
+    if !(worst.is_finite() && det.is_finite()) || worst > RIGID_TOLERANCE || det <= 0.0 {
         return Err(Error::Invalid(format!(
             "{what}: not a rigid transform (rotation part: |RᵀR - I| up to {worst:.2e}, tolerance {RIGID_TOLERANCE:e}; \
              determinant {det:.4})"

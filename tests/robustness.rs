@@ -309,6 +309,9 @@ fn a_camera_name_that_is_no_file_name_writes_nothing() {
 // ---------------------------------------------------------------------------------------------------
 // Defect 6 and item 3: configured sizes go through limits and checked arithmetic.
 
+/// A change to a config's JSON.
+type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
+
 /// The tiny config's JSON with `edit` applied.
 fn tiny_with(edit: impl FnOnce(&mut serde_json::Value)) -> String {
     let mut v: serde_json::Value = serde_json::from_str(&fs::read_to_string(root().join(TINY)).unwrap()).unwrap();
@@ -327,7 +330,7 @@ fn config_error(text: &str) -> String {
 
 #[test]
 fn config_sizes_beyond_their_limits_are_errors_naming_field_and_limit() {
-    let cases: Vec<(&str, Box<dyn FnOnce(&mut serde_json::Value)>)> = vec![
+    let cases: Vec<(&str, Edit)> = vec![
         ("svdb.mamba.expand", Box::new(|v| v["svdb"]["mamba"]["expand"] = serde_json::json!(1u64 << 62))),
         ("camera.depth_bins", Box::new(|v| v["camera"]["depth_bins"][2] = serde_json::json!(1e-300))),
         ("lidar.voxel_size", Box::new(|v| v["lidar"]["voxel_size"][0] = serde_json::json!(1e-30))),
@@ -354,8 +357,7 @@ fn config_values_must_stay_finite_as_float32() {
     for (field, edit) in [
         (
             "camera.mean_rgb",
-            Box::new(|v: &mut serde_json::Value| v["camera"]["mean_rgb"][0] = serde_json::json!(1e300))
-                as Box<dyn FnOnce(&mut serde_json::Value)>,
+            Box::new(|v: &mut serde_json::Value| v["camera"]["mean_rgb"][0] = serde_json::json!(1e300)) as Edit,
         ),
         ("camera.std_rgb", Box::new(|v| v["camera"]["std_rgb"][1] = serde_json::json!(1e-300))),
         ("head.post_center_range", Box::new(|v| v["head"]["post_center_range"][3] = serde_json::json!(1e39))),

@@ -599,7 +599,8 @@ fn derive(cfg: &Config) -> Result<Derived> {
                 );
                 grid_ok = false;
             }
-            if !(vs[a] as f32 > 0.0) {
+            // Finite here (checked above): a non-positive float32 is the only failure.
+            if vs[a] as f32 <= 0.0 {
                 p.add("lidar.voxel_size", format!("{name} must be positive (also as float32), got {}", vs[a]));
                 grid_ok = false;
             }

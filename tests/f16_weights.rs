@@ -97,14 +97,15 @@ fn gpu_reads_the_packed_halves() {
     for core in MatmulCore::available(gpu) {
         for n in [values.len(), 24] {
             // B f16 [1, n] (n = 24: read as vec4s; odd n: one value at a time).
-            let b = F16.upload(gpu, &values[..n], &[1, n]).unwrap();
+            // The packed halves as is: WeightStorage::upload refuses values that overflow to inf.
+            let b = gpu.upload(&to_f16(&values[..n]), &[1, n]).unwrap();
             let out = gpu.zeros(&[1, n], DType::F32).unwrap();
             let desc = GemmDesc { core: Some(core), ..Default::default() };
             gpu.run(&[&gemm(gpu, &one, &b, &out, &desc, &Epilogue::default()).unwrap()]).unwrap();
             let got: Vec<f32> = gpu.download(&out).unwrap();
             same(&got, &format!("B [1, {n}] on {core:?}"));
             // A f16 [n, 1].
-            let a = F16.upload(gpu, &values[..n], &[n, 1]).unwrap();
+            let a = gpu.upload(&to_f16(&values[..n]), &[n, 1]).unwrap();
             let out = gpu.zeros(&[n, 1], DType::F32).unwrap();
             gpu.run(&[&gemm(gpu, &a, &one, &out, &desc, &Epilogue::default()).unwrap()]).unwrap();
             let got: Vec<f32> = gpu.download(&out).unwrap();

@@ -139,8 +139,15 @@ impl FrameData {
     /// file), images at `camera.src_size_hw`, points in whole rows of `lidar.point_features`.
     pub fn read(dir: &Path, cfg: &Config) -> Result<FrameData> {
         let json_path = dir.join("frame.json");
-        let text = fs::read_to_string(&json_path).map_err(|e| file_err(&json_path, e))?;
-        let json: FrameJson = serde_json::from_str(&text).map_err(|e| file_err(&json_path, e))?;
+        let bytes = fs::read(&json_path).map_err(|e| file_err(&json_path, e))?;
+        FrameData::parse(&bytes, dir, cfg)
+    }
+
+    /// [`FrameData::read`] of the bytes of a `frame.json` in the folder `dir` (where its points and
+    /// images are read from, confined to it).
+    pub fn parse(frame_json: &[u8], dir: &Path, cfg: &Config) -> Result<FrameData> {
+        let json_path = dir.join("frame.json");
+        let json: FrameJson = serde_json::from_slice(frame_json).map_err(|e| file_err(&json_path, e))?;
 
         let f = cfg.lidar.point_features;
         let points_path = path_inside(dir, &json.points, &format!("{}: points", json_path.display()))?;
@@ -258,7 +265,7 @@ impl FrameData {
         let json: FrameJson = serde_json::from_str(&text).map_err(|e| file_err(&json_path, e))?;
         let points_path = path_inside(dir, &json.points, &format!("{}: points", json_path.display()))?;
         let bytes = fs::metadata(&points_path).map_err(|e| file_err(&points_path, e))?.len();
-        Ok(points_rows(&points_path, bytes, point_features)? / point_features)
+        Ok(points_values(bytes, point_features).map_err(|m| file_err(&points_path, m))? / point_features)
     }
 }
 
@@ -267,26 +274,32 @@ impl FrameData {
 pub const MAX_POINTS: usize = 1 << 24;
 
 /// The values in a points file of `bytes` bytes: an error for partial rows or more than [`MAX_POINTS`].
-fn points_rows(path: &Path, bytes: u64, features: usize) -> Result<usize> {
+fn points_values(bytes: u64, features: usize) -> std::result::Result<usize, String> {
     let row = 4 * features as u64;
     if row == 0 || !bytes.is_multiple_of(row) {
-        return Err(file_err(
-            path,
-            format!("has {bytes} bytes, not whole rows of {features} float32 values ({row} bytes)"),
-        ));
+        return Err(format!("has {bytes} bytes, not whole rows of {features} float32 values ({row} bytes)"));
     }
     if bytes / row > MAX_POINTS as u64 {
-        return Err(file_err(path, format!("holds {} points, more than the limit {MAX_POINTS}", bytes / row)));
+        return Err(format!("holds {} points, more than the limit {MAX_POINTS}", bytes / row));
     }
     Ok((bytes / 4) as usize)
 }
 
-/// Reads float32 little-endian rows of `features` values (at most [`MAX_POINTS`] rows).
+/// Reads float32 little-endian rows of `features` values (at most [`MAX_POINTS`] rows, checked from the
+/// file's size before it is read).
 pub fn read_points(path: &Path, features: usize) -> Result<Vec<f32>> {
     let len = fs::metadata(path).map_err(|e| file_err(path, e))?.len();
-    points_rows(path, len, features)?;
+    points_values(len, features).map_err(|m| file_err(path, m))?;
     let bytes = fs::read(path).map_err(|e| file_err(path, e))?;
-    points_rows(path, bytes.len() as u64, features)?;
+    parse_points(&bytes, features).map_err(|e| match e {
+        Error::Invalid(m) => file_err(path, m),
+        e => e,
+    })
+}
+
+/// The points of a points file's bytes: whole rows of `features` float32 values, at most [`MAX_POINTS`].
+pub fn parse_points(bytes: &[u8], features: usize) -> Result<Vec<f32>> {
+    points_values(bytes.len() as u64, features).map_err(Error::Invalid)?;
     Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
 }
 

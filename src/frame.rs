@@ -17,13 +17,14 @@
 //! order; nothing is truncated or guessed: every mismatch is an error naming the file and field.
 
 use std::fs;
-use std::io::{BufWriter, Cursor};
+use std::io::Cursor;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::calib::{Mat3, Mat4};
+use crate::calib::{check_rigid, finite_f32, Mat3, Mat4};
 use crate::error::{Error, Result};
+use crate::files::{path_inside, safe_file_name, write_atomic, write_bytes};
 use crate::model::config::Config;
 pub use crate::types::RgbImage;
 
@@ -103,6 +104,8 @@ impl PoseJson {
         if !m.iter().flatten().all(|v| v.is_finite()) {
             return Err(Error::Invalid(format!("{what} has a NaN or infinite value")));
         }
+        finite_f32(what, m.iter().flatten())?;
+        check_rigid(&m, what)?;
         Ok(m)
     }
 }
@@ -130,11 +133,18 @@ impl FrameData {
     /// file), images at `camera.src_size_hw`, points in whole rows of `lidar.point_features`.
     pub fn read(dir: &Path, cfg: &Config) -> Result<FrameData> {
         let json_path = dir.join("frame.json");
-        let text = fs::read_to_string(&json_path).map_err(|e| file_err(&json_path, e))?;
-        let json: FrameJson = serde_json::from_str(&text).map_err(|e| file_err(&json_path, e))?;
+        let bytes = fs::read(&json_path).map_err(|e| file_err(&json_path, e))?;
+        FrameData::parse(&bytes, dir, cfg)
+    }
+
+    /// [`FrameData::read`] of the bytes of a `frame.json` in the folder `dir` (where its points and
+    /// images are read from, confined to it).
+    pub fn parse(frame_json: &[u8], dir: &Path, cfg: &Config) -> Result<FrameData> {
+        let json_path = dir.join("frame.json");
+        let json: FrameJson = serde_json::from_slice(frame_json).map_err(|e| file_err(&json_path, e))?;
 
         let f = cfg.lidar.point_features;
-        let points_path = dir.join(&json.points);
+        let points_path = path_inside(dir, &json.points, &format!("{}: points", json_path.display()))?;
         let points = read_points(&points_path, f)?;
 
         let names = &cfg.camera.names;
@@ -161,7 +171,8 @@ impl FrameData {
             if !cam.intrinsics.iter().flatten().all(|v| v.is_finite()) {
                 return Err(Error::Invalid(format!("{what}: intrinsics have a NaN or infinite value")));
             }
-            let image_path = dir.join(&cam.image);
+            finite_f32(&format!("{what}: intrinsics"), cam.intrinsics.iter().flatten())?;
+            let image_path = path_inside(dir, &cam.image, &format!("{what}: image"))?;
             let image = read_image(&image_path, Some(cfg.camera.src_size_hw))?;
             cameras.push(CameraView {
                 name: name.clone(),
@@ -187,7 +198,8 @@ impl FrameData {
     }
 
     /// Writes the frame as `dir/frame.json`, `dir/points.bin` and `dir/<camera name>.png`, creating
-    /// `dir` if needed.
+    /// `dir` if needed; each file whole or absent, frame.json last (a camera name that is not a safe file
+    /// name is an error before anything is written).
     pub fn write(&self, dir: &Path) -> Result<()> {
         if self.point_features == 0 || !self.points.len().is_multiple_of(self.point_features) {
             return Err(Error::Invalid(format!(
@@ -195,6 +207,9 @@ impl FrameData {
                 self.points.len(),
                 self.point_features
             )));
+        }
+        for cam in &self.cameras {
+            safe_file_name(&cam.name, "camera name")?;
         }
         fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
         let mut cameras = Vec::with_capacity(self.cameras.len());
@@ -211,7 +226,7 @@ impl FrameData {
         }
         let points_path = dir.join("points.bin");
         let bytes: Vec<u8> = self.points.iter().flat_map(|v| v.to_le_bytes()).collect();
-        fs::write(&points_path, bytes).map_err(|e| file_err(&points_path, e))?;
+        write_bytes(&points_path, &bytes)?;
         let json = FrameJson {
             points: "points.bin".into(),
             cameras,
@@ -220,7 +235,7 @@ impl FrameData {
         };
         let json_path = dir.join("frame.json");
         let text = serde_json::to_string_pretty(&json).expect("plain data serialises");
-        fs::write(&json_path, text).map_err(|e| file_err(&json_path, e))
+        write_bytes(&json_path, text.as_bytes())
     }
 
     /// The number of points.
@@ -235,26 +250,43 @@ impl FrameData {
         let json_path = dir.join("frame.json");
         let text = fs::read_to_string(&json_path).map_err(|e| file_err(&json_path, e))?;
         let json: FrameJson = serde_json::from_str(&text).map_err(|e| file_err(&json_path, e))?;
-        let points_path = dir.join(&json.points);
-        let bytes = fs::metadata(&points_path).map_err(|e| file_err(&points_path, e))?.len() as usize;
-        let row = 4 * point_features;
-        if row == 0 || !bytes.is_multiple_of(row) {
-            return Err(file_err(&points_path, format!("has {bytes} bytes, not whole rows of {row} bytes")));
-        }
-        Ok(bytes / row)
+        let points_path = path_inside(dir, &json.points, &format!("{}: points", json_path.display()))?;
+        let bytes = fs::metadata(&points_path).map_err(|e| file_err(&points_path, e))?.len();
+        Ok(points_values(bytes, point_features).map_err(|m| file_err(&points_path, m))? / point_features)
     }
 }
 
-/// Reads float32 little-endian rows of `features` values.
-pub fn read_points(path: &Path, features: usize) -> Result<Vec<f32>> {
-    let bytes = fs::read(path).map_err(|e| file_err(path, e))?;
-    let row = 4 * features;
-    if row == 0 || bytes.len() % row != 0 {
-        return Err(file_err(
-            path,
-            format!("has {} bytes, not whole rows of {features} float32 values ({row} bytes)", bytes.len()),
-        ));
+/// The most points one points file may hold (2^24, about 16.8 million; a nuScenes frame of 10 sweeps
+/// has about 350 000): checked from the file's size before it is read.
+pub const MAX_POINTS: usize = crate::model::config::limits::POINTS;
+
+/// The values in a points file of `bytes` bytes: an error for partial rows or more than [`MAX_POINTS`].
+fn points_values(bytes: u64, features: usize) -> std::result::Result<usize, String> {
+    let row = 4 * features as u64;
+    if row == 0 || !bytes.is_multiple_of(row) {
+        return Err(format!("has {bytes} bytes, not whole rows of {features} float32 values ({row} bytes)"));
     }
+    if bytes / row > MAX_POINTS as u64 {
+        return Err(format!("holds {} points, more than the limit {MAX_POINTS}", bytes / row));
+    }
+    Ok((bytes / 4) as usize)
+}
+
+/// Reads float32 little-endian rows of `features` values (at most [`MAX_POINTS`] rows, checked from the
+/// file's size before it is read).
+pub fn read_points(path: &Path, features: usize) -> Result<Vec<f32>> {
+    let len = fs::metadata(path).map_err(|e| file_err(path, e))?.len();
+    points_values(len, features).map_err(|m| file_err(path, m))?;
+    let bytes = fs::read(path).map_err(|e| file_err(path, e))?;
+    parse_points(&bytes, features).map_err(|e| match e {
+        Error::Invalid(m) => file_err(path, m),
+        e => e,
+    })
+}
+
+/// The points of a points file's bytes: whole rows of `features` float32 values, at most [`MAX_POINTS`].
+pub fn parse_points(bytes: &[u8], features: usize) -> Result<Vec<f32>> {
+    points_values(bytes.len() as u64, features).map_err(Error::Invalid)?;
     Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
 }
 
@@ -335,7 +367,8 @@ fn decode_jpeg(bytes: &[u8], expected_hw: Option<[usize; 2]>) -> std::result::Re
 
 /// Writes an 8-bit RGB PNG.
 pub fn write_png(path: &Path, image: &RgbImage) -> Result<()> {
-    if image.data.len() != image.width * image.height * 3 || image.width == 0 || image.height == 0 {
+    let len = image.width.checked_mul(image.height).and_then(|n| n.checked_mul(3));
+    if len != Some(image.data.len()) || image.width == 0 || image.height == 0 {
         return Err(file_err(
             path,
             format!(
@@ -346,11 +379,16 @@ pub fn write_png(path: &Path, image: &RgbImage) -> Result<()> {
             ),
         ));
     }
-    let file = fs::File::create(path).map_err(|e| file_err(path, e))?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), image.width as u32, image.height as u32);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header().map_err(|e| file_err(path, e))?;
-    writer.write_image_data(&image.data).map_err(|e| file_err(path, e))?;
-    writer.finish().map_err(|e| file_err(path, e))
+    let (width, height) = (u32::try_from(image.width), u32::try_from(image.height));
+    let (Ok(width), Ok(height)) = (width, height) else {
+        return Err(file_err(path, format!("a {}x{} image is too large for PNG", image.width, image.height)));
+    };
+    write_atomic(path, |w| {
+        let mut encoder = png::Encoder::new(w, width, height);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+        writer.write_image_data(&image.data).map_err(std::io::Error::other)?;
+        writer.finish().map_err(std::io::Error::other)
+    })
 }

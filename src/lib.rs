@@ -9,6 +9,7 @@ pub mod checks;
 pub mod detections;
 pub mod error;
 pub mod eval;
+pub mod files;
 pub mod frame;
 pub mod gpu;
 pub mod model;

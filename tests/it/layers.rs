@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 /// docs/layers.md's table, bottom up: a module may use only modules of rows before its own.
 const LAYERS: &[&[&str]] = &[
     &["error"],
-    &["calib"],
+    &["calib", "files"],
     &["types"],
     &["gpu", "reference"],
     &["ops"],

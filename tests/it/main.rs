@@ -47,6 +47,7 @@ mod point_sample;
 mod profile;
 mod radix_sort;
 mod rms_norm;
+mod robustness;
 mod runtime;
 mod sbdb;
 mod scan;

@@ -22,7 +22,6 @@ use std::path::Path;
 
 use crate::error::{shape_err, Result};
 use crate::frame::{write_png, RgbImage};
-use crate::gpu::Gpu;
 use crate::model::config::Config;
 use crate::model::detector::Detector;
 use crate::ops::box_decode::Detections;
@@ -109,10 +108,10 @@ impl BevScene {
 
     /// [`BevScene::new`] plus the cell layers of the detector's last frame (the frame that gave
     /// `detections`): `lidar.encoder_bev_coords` and the cells of `svdb.input_coords` not among them.
-    pub fn from_detector(gpu: &Gpu, detector: &Detector, points: &[f32], detections: &Detections) -> Result<BevScene> {
+    pub fn from_detector(detector: &Detector, points: &[f32], detections: &Detections) -> Result<BevScene> {
         let mut scene = BevScene::new(detector.config(), points, detections);
         let cells = |name: &str| -> Result<Vec<[usize; 2]>> {
-            let (c, shape) = detector.intermediate(gpu, name)?;
+            let (c, shape) = detector.intermediate(name)?;
             if shape.len() != 2 || shape[1] != 4 {
                 return shape_err("bev_png", format!("{name} is {shape:?}, expected [N, 4] (b, z, y, x)"));
             }

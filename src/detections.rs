@@ -15,32 +15,15 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::box3d::Box3d;
 use crate::error::{Error, Result};
 use crate::ops::box_decode::Detections;
-
-/// One detected box.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DetectedBox {
-    /// The class name from the config's `classes`.
-    pub label: String,
-    /// The index of `label` in the config's `classes`.
-    pub label_id: u32,
-    pub score: f32,
-    /// `[x, y, z_bottom]`, metres, ego frame.
-    pub center: [f32; 3],
-    /// `[dx, dy, dz]`, metres.
-    pub size: [f32; 3],
-    /// Radians around +z.
-    pub yaw: f32,
-    /// `[vx, vy]`, m/s.
-    pub velocity: [f32; 2],
-}
 
 /// A whole detections file.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct DetectionsFile {
-    pub boxes: Vec<DetectedBox>,
+    /// The boxes, scores descending; every one carries its score.
+    pub boxes: Vec<Box3d>,
     /// Host-side milliseconds per stage of producing this frame (names are the writer's choice).
     #[serde(default)]
     pub timing_ms: BTreeMap<String, f64>,
@@ -51,34 +34,7 @@ impl DetectionsFile {
     /// descending (ties keep the detector's order); an error for a label outside `classes` or a
     /// non-finite value (JSON has no NaN).
     pub fn from_detections(det: &Detections, classes: &[String]) -> Result<DetectionsFile> {
-        if det.boxes.len() != det.scores.len() || det.boxes.len() != det.labels.len() {
-            return Err(Error::Invalid(format!(
-                "detections of {} boxes, {} scores and {} labels",
-                det.boxes.len(),
-                det.scores.len(),
-                det.labels.len()
-            )));
-        }
-        let mut boxes = Vec::with_capacity(det.boxes.len());
-        for ((b, &score), &label_id) in det.boxes.iter().zip(&det.scores).zip(&det.labels) {
-            let Some(label) = classes.get(label_id as usize) else {
-                return Err(Error::Invalid(format!("label {label_id} outside the config's {} classes", classes.len())));
-            };
-            if !b.iter().all(|v| v.is_finite()) || !score.is_finite() {
-                return Err(Error::Invalid(format!("a non-finite detection: box {b:?}, score {score}")));
-            }
-            boxes.push(DetectedBox {
-                label: label.clone(),
-                label_id,
-                score,
-                center: [b[0], b[1], b[2]],
-                size: [b[3], b[4], b[5]],
-                yaw: b[6],
-                velocity: [b[7], b[8]],
-            });
-        }
-        boxes.sort_by(|a, b| b.score.total_cmp(&a.score));
-        Ok(DetectionsFile { boxes, timing_ms: BTreeMap::new() })
+        Ok(DetectionsFile { boxes: Box3d::from_detections(det, classes)?, timing_ms: BTreeMap::new() })
     }
 
     /// The JSON text: one box per line, then the timings.
@@ -105,10 +61,16 @@ impl DetectionsFile {
         })
     }
 
-    /// Reads a detections file; an error naming the file for malformed JSON or missing fields.
+    /// Reads a detections file; an error naming the file for malformed JSON, missing fields or a box
+    /// without a score.
     pub fn read(path: &Path) -> Result<DetectionsFile> {
         let text = fs::read_to_string(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
-        serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
+        let file: DetectionsFile =
+            serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        if let Some(i) = file.boxes.iter().position(|b| b.score.is_none()) {
+            return Err(Error::Invalid(format!("{}: boxes[{i}] has no score", path.display())));
+        }
+        Ok(file)
     }
 }
 

@@ -74,7 +74,7 @@ fn detect_command() {
     for (b, &i) in file.boxes.iter().zip(&order) {
         assert_eq!(b.label_id as i32, labels[i]);
         assert_eq!(b.label, cfg.classes[labels[i] as usize]);
-        assert!(close(b.score, scores[i]), "score {} vs {}", b.score, scores[i]);
+        assert!(close(b.score.unwrap(), scores[i]), "score {:?} vs {}", b.score, scores[i]);
         let got = [b.center.as_slice(), &b.size, &[b.yaw], &b.velocity].concat();
         for (k, (&x, &y)) in got.iter().zip(&boxes[9 * i..9 * i + 9]).enumerate() {
             assert!(close(x, y), "box {i} value {k}: {x} vs {y}");
@@ -202,7 +202,7 @@ fn frames_submission_file() {
             let wlh = [e.size[1], e.size[0], e.size[2]];
             assert!(b.size.iter().zip(wlh).all(|(&x, y)| (x - y as f64).abs() < 1e-12), "{:?} vs {wlh:?}", b.size);
             assert_eq!(b.detection_name, e.label);
-            assert!((b.detection_score - e.score as f64).abs() < 1e-12);
+            assert!((b.detection_score - e.score.unwrap() as f64).abs() < 1e-12);
         }
     }
     let _ = std::fs::remove_dir_all(&tmp);
@@ -292,14 +292,14 @@ fn demo_command() {
     assert!(frame.num_points() > 1000);
     let gt = bevdilation::synth::GroundTruth::read(&out.join("frame").join("gt.json")).unwrap();
     assert!(!gt.boxes.is_empty());
-    let confident: Vec<_> = file.boxes.iter().filter(|b| b.score >= 0.3).collect();
+    let confident: Vec<_> = file.boxes.iter().filter(|b| b.score.unwrap() >= 0.3).collect();
     assert!(confident.len() >= 3, "the trained model finds objects: {stdout}");
     for d in confident {
         let hit = gt.boxes.iter().any(|g| {
             let (dx, dy) = (g.center[0] - d.center[0] as f64, g.center[1] - d.center[1] as f64);
             g.label == d.label && (dx * dx + dy * dy).sqrt() < 1.0
         });
-        assert!(hit, "{} at {:?} (score {}) matches no ground truth: {stdout}", d.label, d.center, d.score);
+        assert!(hit, "{} at {:?} (score {}) matches no ground truth: {stdout}", d.label, d.center, d.score.unwrap());
     }
     let _ = std::fs::remove_dir_all(&out);
 }

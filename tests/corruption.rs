@@ -17,11 +17,10 @@ use bevdilation::model::camera::CameraRig;
 use bevdilation::model::corruption::{
     Corruption, DepthNoise, DepthNoiseMode, MisalignNoise, Misalignment, DEFAULT_SEVERITY,
 };
-use bevdilation::model::detector::Detector;
+use bevdilation::model::detector::{Detector, DetectorOptions};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::box_decode::Detections;
 use bevdilation::reference::{depth_noise as reference, Tol};
-use common::gpu;
 use golden::Golden;
 
 fn identity() -> Mat4 {
@@ -209,23 +208,24 @@ fn bits(d: &Detections) -> Vec<u32> {
 #[test]
 fn detector_corruptions_on_the_golden_case() {
     let Some(g) = Golden::open() else { return };
-    let gpu = gpu();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let cfg = Config::load(root.join("configs/bevdilation-tiny.json")).unwrap();
     let w = Weights::load_prefixed(&g.path, &cfg, "weights/").unwrap();
     let names = cfg.camera.names.clone();
     let frame = g.frame_data(&names, None);
-    let mut d = Detector::new(gpu, cfg, &w, CameraRig::new(&g.cameras(), None).unwrap(), frame.num_points()).unwrap();
-    let clean = bits(&d.detect_frame(gpu, &frame).unwrap().0);
-    let (clean_prob, shape) = d.intermediate(gpu, "img.depth_prob").unwrap();
+    let rig = CameraRig::new(&g.cameras(), None).unwrap();
+    let options = DetectorOptions::DEBUG.with_max_points(frame.num_points());
+    let mut d = Detector::with_rig(common::shared_gpu().clone(), cfg, &w, rig, options).unwrap();
+    let clean = bits(&d.detect_raw(&frame).unwrap().0);
+    let (clean_prob, shape) = d.intermediate("img.depth_prob").unwrap();
     let shape: [usize; 4] = shape.try_into().unwrap();
     let kernels = d.kernels().len();
 
     // Off: no kernel added, bit-identical detections.
-    d.set_corruption(gpu, Some(Corruption { seed: 3, ..Default::default() })).unwrap();
+    d.set_corruption(Some(Corruption { seed: 3, ..Default::default() })).unwrap();
     assert!(d.corruption().is_none());
     assert_eq!(d.kernels().len(), kernels);
-    assert_eq!(bits(&d.detect_frame(gpu, &frame).unwrap().0), clean, "a corruption with no part is clean");
+    assert_eq!(bits(&d.detect_raw(&frame).unwrap().0), clean, "a corruption with no part is clean");
 
     // One-hot on half the pixels: depth_prob is exactly the reference's corruption of the clean one.
     let onehot = Corruption {
@@ -233,32 +233,32 @@ fn detector_corruptions_on_the_golden_case() {
         seed: 3,
         ..Default::default()
     };
-    d.set_corruption(gpu, Some(onehot)).unwrap();
+    d.set_corruption(Some(onehot)).unwrap();
     assert_eq!(d.kernels().len(), kernels + 1, "one depth-noise kernel");
-    let (det, timing) = d.detect_frame(gpu, &frame).unwrap();
+    let (det, timing) = d.detect_raw(&frame).unwrap();
     assert_eq!(timing.rig_rebuild_ms, 0.0, "depth noise does not touch the rig");
     let noisy = bits(&det);
     assert_ne!(noisy, clean, "the corrupted depth changes the detections");
-    let (prob, _) = d.intermediate(gpu, "img.depth_prob").unwrap();
+    let (prob, _) = d.intermediate("img.depth_prob").unwrap();
     let mut want = clean_prob.clone();
     reference::depth_noise(&mut want, shape, onehot.frame_seed(0), DepthNoiseMode::OneHot, 0.5).unwrap();
     assert!(prob == want, "frame 0's one-hot depth_prob");
     // Frame 1 draws anew.
-    d.detect_frame(gpu, &frame).unwrap();
-    let (prob1, _) = d.intermediate(gpu, "img.depth_prob").unwrap();
+    d.detect_raw(&frame).unwrap();
+    let (prob1, _) = d.intermediate("img.depth_prob").unwrap();
     let mut want1 = clean_prob.clone();
     reference::depth_noise(&mut want1, shape, onehot.frame_seed(1), DepthNoiseMode::OneHot, 0.5).unwrap();
     assert!(prob1 == want1 && prob1 != prob, "frame 1's own draw");
     // Setting it again restarts at frame 0: the same bits.
-    d.set_corruption(gpu, Some(onehot)).unwrap();
-    assert_eq!(bits(&d.detect_frame(gpu, &frame).unwrap().0), noisy, "seeded: reproducible");
+    d.set_corruption(Some(onehot)).unwrap();
+    assert_eq!(bits(&d.detect_raw(&frame).unwrap().0), noisy, "seeded: reproducible");
 
     // Random noise on every pixel: rows renormalised (2e-5, as tests/depth_noise.rs).
     let random =
         Corruption { depth_noise: Some(DepthNoise::new(DepthNoiseMode::Random)), seed: 4, ..Default::default() };
-    d.set_corruption(gpu, Some(random)).unwrap();
-    d.detect_frame(gpu, &frame).unwrap();
-    let (prob, _) = d.intermediate(gpu, "img.depth_prob").unwrap();
+    d.set_corruption(Some(random)).unwrap();
+    d.detect_raw(&frame).unwrap();
+    let (prob, _) = d.intermediate("img.depth_prob").unwrap();
     let mut want = clean_prob.clone();
     reference::depth_noise(&mut want, shape, random.frame_seed(0), DepthNoiseMode::Random, 1.0).unwrap();
     let m = bevdilation::reference::compare(&prob, &want, Tol { abs: 1e-9, rel: 2e-5 }).unwrap();
@@ -273,19 +273,19 @@ fn detector_corruptions_on_the_golden_case() {
         seed: 8,
         ..Default::default()
     };
-    d.set_corruption(gpu, Some(mis)).unwrap();
+    d.set_corruption(Some(mis)).unwrap();
     assert_eq!(d.kernels().len(), kernels);
-    let (det, timing) = d.detect_frame(gpu, &frame).unwrap();
+    let (det, timing) = d.detect_raw(&frame).unwrap();
     assert!(timing.rig_rebuild_ms > 0.0);
     let clean_rig = d.frame_rig(&frame).unwrap();
     assert_eq!(d.rig(), &mis.misalign_rig(&clean_rig, 0).unwrap());
     assert_ne!(bits(&det), clean, "a misaligned rig changes the detections");
 
     // Back to clean: the clean rig and the clean bits.
-    d.set_corruption(gpu, None).unwrap();
-    assert_eq!(bits(&d.detect_frame(gpu, &frame).unwrap().0), clean, "clean again");
+    d.set_corruption(None).unwrap();
+    assert_eq!(bits(&d.detect_raw(&frame).unwrap().0), clean, "clean again");
     assert_eq!(d.rig(), &clean_rig);
-    assert!(d.set_corruption(gpu, Some(Corruption { misalignment: Some(Misalignment::benchmark(9)), ..mis })).is_err());
+    assert!(d.set_corruption(Some(Corruption { misalignment: Some(Misalignment::benchmark(9)), ..mis })).is_err());
 }
 
 fn cli(args: &[&str]) -> std::process::Output {

@@ -49,6 +49,11 @@ fn sorted_named_and_round_trips() {
     std::fs::write(&path, "{\"boxes\": [{\"label\": \"car\"}]}").unwrap();
     let e = DetectionsFile::read(&path).unwrap_err().to_string();
     assert!(e.contains("d.json") && e.contains("missing field"), "{e}");
+    let unscored = r#"{"boxes": [{"label": "car", "label_id": 0, "center": [0, 0, 0], "size": [1, 1, 1], "yaw": 0,
+        "velocity": [0, 0]}]}"#;
+    std::fs::write(&path, unscored).unwrap();
+    let e = DetectionsFile::read(&path).unwrap_err().to_string();
+    assert!(e.contains("d.json") && e.contains("boxes[0] has no score"), "{e}");
     let e = DetectionsFile::read(&dir.join("absent.json")).unwrap_err().to_string();
     assert!(e.contains("absent.json"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);

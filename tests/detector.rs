@@ -11,11 +11,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use bevdilation::model::camera::CameraRig;
-use bevdilation::model::detector::{Detector, Frame};
+use bevdilation::model::detector::{Detector, DetectorOptions, WarpedFrame};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::box_decode::Detections;
 use bevdilation::reference::Tol;
-use common::{check_into, gpu, scaled_tol};
+use common::{check_into, scaled_tol};
 use golden::Golden;
 
 // Tolerances as the block tests': relative to the tensor's scale (`scaled_tol(w, 1e-4, 1e-4)`); an
@@ -31,13 +31,12 @@ struct Case {
 }
 
 impl Case {
-    fn frame(&self) -> Frame<'_> {
-        Frame { points: &self.points, images: &self.images, image_shape: self.image_shape }
+    fn frame(&self) -> WarpedFrame<'_> {
+        WarpedFrame { points: &self.points, images: &self.images, image_shape: self.image_shape }
     }
 }
 
 fn setup(g: Golden, ego: bool) -> Case {
-    let gpu = gpu();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let cfg = Config::load(root.join("configs/bevdilation-tiny.json")).unwrap();
     let w = Weights::load_prefixed(&g.path, &cfg, "weights/").unwrap();
@@ -46,27 +45,27 @@ fn setup(g: Golden, ego: bool) -> Case {
     let (points, ps) = g.f32("inputs/points");
     let (images, is) = g.f32("inputs/images");
     // Room for more points than this frame has: the spare rows must not matter.
-    let detector = Detector::new(gpu, cfg, &w, rig, ps[0] + 100).unwrap();
+    let options = DetectorOptions::DEBUG.with_max_points(ps[0] + 100);
+    let detector = Detector::with_rig(common::shared_gpu().clone(), cfg, &w, rig, options).unwrap();
     Case { g, detector, points, images, image_shape: is.try_into().unwrap() }
 }
 
 fn golden_case(case: &Case) {
-    let gpu = gpu();
     let (g, d) = (&case.g, &case.detector);
-    let det = d.detect(gpu, &case.frame()).unwrap();
-    let stats = d.voxel_stats(gpu).unwrap();
+    let det = d.detect_warped(&case.frame()).unwrap();
+    let stats = d.voxel_stats().unwrap();
     assert_eq!((stats.voxels_over_capacity, stats.points_in_dropped_voxels), (0, 0));
     let want = |name: &str| g.f32(&format!("expected/{name}")).0;
     let mut f = Vec::new();
     for name in ["img.bev", "svdb.bev", "sbdb.out", "head.dense_heatmap"] {
-        let (got, shape) = d.intermediate(gpu, name).unwrap();
+        let (got, shape) = d.intermediate(name).unwrap();
         let (w, ws) = g.f32(&format!("expected/{name}"));
         assert_eq!(shape, ws, "{name} shape");
         check_into(&got, &w, scaled_tol(&w, 1e-4, 1e-4), name, &mut f);
     }
     // The encoder's BEV sites, both sides sorted by (b, z, y, x).
-    let (coords, cs) = d.intermediate(gpu, "lidar.encoder_bev_coords").unwrap();
-    let (feats, fs) = d.intermediate(gpu, "lidar.encoder_bev_features").unwrap();
+    let (coords, cs) = d.intermediate("lidar.encoder_bev_coords").unwrap();
+    let (feats, fs) = d.intermediate("lidar.encoder_bev_features").unwrap();
     let (want_coords, wcs) = g.i32("expected/lidar.encoder_bev_coords");
     let want_feats = want("lidar.encoder_bev_features");
     assert_eq!(cs, wcs, "lidar.encoder_bev site count");
@@ -85,7 +84,7 @@ fn golden_case(case: &Case) {
     check_into(&gf, &wf, scaled_tol(&wf, 1e-4, 1e-4), "lidar.encoder_bev_features", &mut f);
 
     // Every proposal before the range filter, then the kept ones (one readback in a frame).
-    let (all, keep) = d.proposals(gpu).unwrap();
+    let (all, keep) = d.proposals().unwrap();
     let labels: Vec<i32> = all.labels.iter().map(|&l| l as i32).collect();
     assert_eq!(labels, g.i32("expected/head.labels").0, "head.labels");
     let want_keep: Vec<bool> = g.u8("expected/head.keep").0.iter().map(|&k| k != 0).collect();
@@ -128,7 +127,6 @@ fn golden_tiny_seed7_ego() {
 #[test]
 fn reruns_zero_points_and_bad_input() {
     let Some(g) = Golden::open_data("tiny-seed7-ego.safetensors") else { return };
-    let gpu = gpu();
     let case = setup(g, true);
     let d = &case.detector;
     eprintln!(
@@ -138,47 +136,47 @@ fn reruns_zero_points_and_bad_input() {
     );
     let a = case.frame();
     let t = Instant::now();
-    let first = bits(&d.detect(gpu, &a).unwrap());
+    let first = bits(&d.detect_warped(&a).unwrap());
     eprintln!("detect (tiny frame, {} points): {:.3} s", case.points.len() / 5, t.elapsed().as_secs_f64());
     assert!(!first.2.is_empty(), "the case keeps some boxes");
     let t = Instant::now();
-    assert_eq!(bits(&d.detect(gpu, &a).unwrap()), first, "the same frame twice");
+    assert_eq!(bits(&d.detect_warped(&a).unwrap()), first, "the same frame twice");
     eprintln!("detect again: {:.3} s", t.elapsed().as_secs_f64());
 
     // Frame B: half the points (in reverse order) and darker images.
     let half: Vec<f32> = case.points.chunks(5).rev().step_by(2).flatten().copied().collect();
     let dark: Vec<f32> = case.images.iter().map(|v| v * 0.5).collect();
-    let b = Frame { points: &half, images: &dark, image_shape: case.image_shape };
-    let second = bits(&d.detect(gpu, &b).unwrap());
+    let b = WarpedFrame { points: &half, images: &dark, image_shape: case.image_shape };
+    let second = bits(&d.detect_warped(&b).unwrap());
     assert_ne!(second, first, "frame B is another frame");
-    assert_eq!(bits(&d.detect(gpu, &a).unwrap()), first, "frame A after frame B");
+    assert_eq!(bits(&d.detect_warped(&a).unwrap()), first, "frame A after frame B");
 
     // No points: zero voxels, encoder sites and points in range; a result all the same.
-    let empty = Frame { points: &[], images: &case.images, image_shape: case.image_shape };
-    let none = d.detect(gpu, &empty).unwrap();
-    let stats = d.voxel_stats(gpu).unwrap();
+    let empty = WarpedFrame { points: &[], images: &case.images, image_shape: case.image_shape };
+    let none = d.detect_warped(&empty).unwrap();
+    let stats = d.voxel_stats().unwrap();
     assert_eq!((stats.voxels, stats.points_in_range), (0, 0));
-    let (_, s) = d.intermediate(gpu, "lidar.encoder_bev_features").unwrap();
+    let (_, s) = d.intermediate("lidar.encoder_bev_features").unwrap();
     assert_eq!(s[0], 0, "no encoder sites without points");
-    let (_, s) = d.intermediate(gpu, "svdb.input_features").unwrap();
+    let (_, s) = d.intermediate("svdb.input_features").unwrap();
     eprintln!("zero points: {} voxels after the dilation, {} detections", s[0], none.labels.len());
     assert!(none.boxes.iter().flatten().chain(&none.scores).all(|v| v.is_finite()), "finite detections");
-    assert_eq!(bits(&d.detect(gpu, &empty).unwrap()), bits(&none), "zero points twice");
+    assert_eq!(bits(&d.detect_warped(&empty).unwrap()), bits(&none), "zero points twice");
 
     // Bad frames: errors, and the next good frame is unaffected.
     let too_many = vec![0.0f32; 5 * (d.max_points() + 1)];
     let bad = [
-        Frame { points: &too_many, ..a },
-        Frame { points: &case.points[..case.points.len() - 1], ..a },
-        Frame { images: &case.images[1..], ..a },
-        Frame { image_shape: [case.image_shape[0], 3, case.image_shape[2] + 1, case.image_shape[3]], ..a },
+        WarpedFrame { points: &too_many, ..a },
+        WarpedFrame { points: &case.points[..case.points.len() - 1], ..a },
+        WarpedFrame { images: &case.images[1..], ..a },
+        WarpedFrame { image_shape: [case.image_shape[0], 3, case.image_shape[2] + 1, case.image_shape[3]], ..a },
     ];
     for (i, frame) in bad.iter().enumerate() {
-        let e = d.detect(gpu, frame).err().unwrap_or_else(|| panic!("bad frame {i} accepted"));
+        let e = d.detect_warped(frame).err().unwrap_or_else(|| panic!("bad frame {i} accepted"));
         eprintln!("bad frame {i}: {e}");
     }
-    assert!(d.intermediate(gpu, "no.such").is_err());
-    assert_eq!(bits(&d.detect(gpu, &a).unwrap()), first, "frame A after the rejected frames");
+    assert!(d.intermediate("no.such").is_err());
+    assert_eq!(bits(&d.detect_warped(&a).unwrap()), first, "frame A after the rejected frames");
 }
 
 /// `detect_frame` (raw 8-bit images warped inside the submission, the frame's own calibration) agrees
@@ -189,23 +187,22 @@ fn reruns_zero_points_and_bad_input() {
 fn detect_frame_matches_detect_and_follows_the_rig() {
     // The shared golden case: the one holding the 8-bit source images (identity ego poses).
     let Some(g) = Golden::open() else { return };
-    let gpu = gpu();
     let mut case = setup(g, false);
     let names = case.detector.config().camera.names.clone();
     let frame = case.g.frame_data(&names, None);
-    let want = bits(&case.detector.detect(gpu, &case.frame()).unwrap());
-    let (want_norm, _) = case.detector.intermediate(gpu, "img.normalized").unwrap();
+    let want = bits(&case.detector.detect_warped(&case.frame()).unwrap());
+    let (want_norm, _) = case.detector.intermediate("img.normalized").unwrap();
     let d = &mut case.detector;
     assert_eq!(&d.frame_rig(&frame).unwrap(), d.rig(), "the golden rig is the frame's");
-    let (det, timing) = d.detect_frame(gpu, &frame).unwrap();
+    let (det, timing) = d.detect_raw(&frame).unwrap();
     assert_eq!(timing.rig_rebuild_ms, 0.0, "same rig: nothing rebuilt");
     assert_eq!(bits(&det), want, "detect_frame vs detect");
-    let (norm, _) = d.intermediate(gpu, "img.normalized").unwrap();
+    let (norm, _) = d.intermediate("img.normalized").unwrap();
     assert!(norm.iter().zip(&want_norm).all(|(a, b)| a.to_bits() == b.to_bits()), "img.normalized bits");
     eprintln!("detect_frame, same rig: {timing:?}");
 
     // Identity poses given explicitly are the same rig (float64 products with identities are exact).
-    let (det, timing) = d.detect_frame(gpu, &case.g.frame_data(&names, Some(&case.g.ego2global()))).unwrap();
+    let (det, timing) = d.detect_raw(&case.g.frame_data(&names, Some(&case.g.ego2global()))).unwrap();
     assert_eq!((timing.rig_rebuild_ms, bits(&det)), (0.0, want.clone()), "explicit identity poses");
 
     // Camera 1's ego pose 0.4 m ahead and yawed 0.05 rad: another rig for the lift-splat and the head.
@@ -213,30 +210,30 @@ fn detect_frame_matches_detect_and_follows_the_rig() {
     let (c, s) = (0.05f64.cos(), 0.05f64.sin());
     poses[1] = [[c, -s, 0.0, 0.4], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
     let other = case.g.frame_data(&names, Some(&poses));
-    let (det_other, timing) = d.detect_frame(gpu, &other).unwrap();
+    let (det_other, timing) = d.detect_raw(&other).unwrap();
     assert!(timing.rig_rebuild_ms > 0.0);
     assert_ne!(d.rig(), &d.frame_rig(&frame).unwrap());
     eprintln!("detect_frame, new rig: {timing:?} (rig rebuild {:.1} ms)", timing.rig_rebuild_ms);
     assert_ne!(bits(&det_other), want, "another calibration, other detections");
-    let (det, timing) = d.detect_frame(gpu, &frame).unwrap();
+    let (det, timing) = d.detect_raw(&frame).unwrap();
     assert!(timing.rig_rebuild_ms > 0.0);
     assert_eq!(bits(&det), want, "back to the golden rig");
 
     // Singular intrinsics and ego poses: clear errors, nothing changed.
     let mut bad = frame.clone();
     bad.cameras[1].intrinsics = [[0.0; 3]; 3];
-    let e = d.detect_frame(gpu, &bad).unwrap_err().to_string();
+    let e = d.detect_raw(&bad).unwrap_err().to_string();
     assert!(e.contains(&names[1]) && e.contains("singular"), "{e}");
     let mut bad = frame.clone();
     bad.cameras[0].ego2global = Some([[0.0; 4], [0.0; 4], [0.0; 4], [0.0, 0.0, 0.0, 1.0]]);
-    let e = d.detect_frame(gpu, &bad).unwrap_err().to_string();
+    let e = d.detect_raw(&bad).unwrap_err().to_string();
     assert!(e.contains("ego2global") && e.contains("singular"), "{e}");
     let mut bad = frame.clone();
     bad.cameras.swap(0, 1);
-    let e = d.detect_frame(gpu, &bad).unwrap_err().to_string();
+    let e = d.detect_raw(&bad).unwrap_err().to_string();
     assert!(e.contains("not the config's"), "{e}");
     let mut bad = frame.clone();
     bad.cameras[0].image.width -= 1;
-    assert!(d.detect_frame(gpu, &bad).is_err(), "a wrong image size");
-    assert_eq!(bits(&d.detect_frame(gpu, &frame).unwrap().0), want, "after the refused frames");
+    assert!(d.detect_raw(&bad).is_err(), "a wrong image size");
+    assert_eq!(bits(&d.detect_raw(&frame).unwrap().0), want, "after the refused frames");
 }

@@ -17,10 +17,10 @@ use std::path::PathBuf;
 use bevdilation::bev_png::{self, BevScene, DILATED, LEGEND_WIDTH, VOXEL};
 use bevdilation::calib::CameraCalib;
 use bevdilation::model::camera::CameraRig;
-use bevdilation::model::detector::{Detector, Frame};
+use bevdilation::model::detector::{Detector, DetectorOptions, WarpedFrame};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::box_decode::Detections;
-use common::{check_into, gpu, scaled_tol};
+use common::{check_into, scaled_tol};
 use golden::Golden;
 
 fn config() -> Config {
@@ -44,10 +44,11 @@ impl Case {
         Some(Case { g, w, points, images, image_shape: is.try_into().unwrap() })
     }
     fn detector(&self, cfg: Config, cams: &[CameraCalib], max_points: usize) -> bevdilation::error::Result<Detector> {
-        Detector::new(gpu(), cfg, &self.w, CameraRig::new(cams, None)?, max_points)
+        let options = DetectorOptions::DEBUG.with_max_points(max_points);
+        Detector::with_rig(common::shared_gpu().clone(), cfg, &self.w, CameraRig::new(cams, None)?, options)
     }
-    fn frame<'a>(&'a self, points: &'a [f32]) -> Frame<'a> {
-        Frame { points, images: &self.images, image_shape: self.image_shape }
+    fn frame<'a>(&'a self, points: &'a [f32]) -> WarpedFrame<'a> {
+        WarpedFrame { points, images: &self.images, image_shape: self.image_shape }
     }
 }
 
@@ -64,7 +65,7 @@ fn all_finite(d: &Detections) -> bool {
 }
 
 fn rows(d: &Detector, name: &str) -> usize {
-    d.intermediate(gpu(), name).unwrap().1[0]
+    d.intermediate(name).unwrap().1[0]
 }
 
 /// The report of a good frame and of every bad frame of issue 5, on one detector (and a second with
@@ -72,16 +73,15 @@ fn rows(d: &Detector, name: &str) -> usize {
 #[test]
 fn frame_report_and_bad_frames() {
     let Some(case) = Case::open() else { return };
-    let gpu = gpu();
     let n = case.points.len() / 5;
     let d = case.detector(config(), &case.g.cameras(), n + 16).unwrap();
 
     // The golden frame: the report arrives with the boxes and agrees with the host-read counters,
     // the intermediates' row counts and the golden case.
-    let clean = d.detect(gpu, &case.frame(&case.points)).unwrap();
+    let clean = d.detect_warped(&case.frame(&case.points)).unwrap();
     let r = clean.report;
     eprintln!("golden frame: {r:?}\nwarnings: {:?}", r.warnings());
-    assert_eq!(r.voxels, d.voxel_stats(gpu).unwrap(), "report == voxel_stats()");
+    assert_eq!(r.voxels, d.voxel_stats().unwrap(), "report == voxel_stats()");
     assert_eq!(r.points as usize, n);
     assert_eq!(r.voxels.points_in_range as i32, case.g.i32("expected/lidar.points_in_range").0[0]);
     assert_eq!(r.voxels.non_finite, 0);
@@ -111,7 +111,7 @@ fn frame_report_and_bad_frames() {
     dirty.extend(bad_rows[1].iter().chain(&bad_rows[2]));
     dirty.extend(&case.points[5 * (n / 2)..]);
     dirty.extend(bad_rows[3..].iter().flatten());
-    let got = d.detect(gpu, &case.frame(&dirty)).unwrap();
+    let got = d.detect_warped(&case.frame(&dirty)).unwrap();
     assert_eq!(bits(&got), bits(&clean), "NaN/Inf points change the detections");
     assert_eq!(got.report.voxels.non_finite, 6);
     assert_eq!(got.report.points as usize, n + 6);
@@ -124,7 +124,7 @@ fn frame_report_and_bad_frames() {
     assert!(got.report.warnings().iter().any(|w| w.starts_with("6 points with a NaN")), "{:?}", got.report.warnings());
 
     // No points: all counters zero, a camera-only result.
-    let empty = d.detect(gpu, &case.frame(&[])).unwrap();
+    let empty = d.detect_warped(&case.frame(&[])).unwrap();
     let e = empty.report;
     assert_eq!((e.points, e.voxels, e.encoder_bev_sites), (0, Default::default(), 0));
     assert!(all_finite(&empty));
@@ -133,7 +133,7 @@ fn frame_report_and_bad_frames() {
     // Every point out of range (x + 100 m): no voxels, and as the points are also beyond the depth
     // range of every camera the frame is exactly the empty one.
     let far: Vec<f32> = case.points.chunks(5).flat_map(|p| [p[0] + 100.0, p[1], p[2], p[3], p[4]]).collect();
-    let got = d.detect(gpu, &case.frame(&far)).unwrap();
+    let got = d.detect_warped(&case.frame(&far)).unwrap();
     assert_eq!(got.report.voxels.outside_range as usize, n);
     assert_eq!((got.report.voxels.voxels, got.report.encoder_bev_sites), (0, 0));
     assert_eq!(bits(&got), bits(&empty), "all points out of range = no points");
@@ -141,32 +141,32 @@ fn frame_report_and_bad_frames() {
 
     // More points than max_points: an error naming the limit, nothing truncated; the next frame is fine.
     let too_many = vec![0.0f32; 5 * (d.max_points() + 1)];
-    let err = d.detect(gpu, &case.frame(&too_many)).unwrap_err().to_string();
+    let err = d.detect_warped(&case.frame(&too_many)).unwrap_err().to_string();
     assert!(err.contains("max_points"), "{err}");
-    assert_eq!(bits(&d.detect(gpu, &case.frame(&case.points)).unwrap()), bits(&clean));
+    assert_eq!(bits(&d.detect_warped(&case.frame(&case.points)).unwrap()), bits(&clean));
 
     // More voxels than max_voxels: the first max_voxels in order of first appearance are kept, the rest
     // counted with their points; every in-range point is accounted for.
-    let (first_voxels, _) = d.intermediate(gpu, "lidar.voxel_coords").unwrap();
+    let (first_voxels, _) = d.intermediate("lidar.voxel_coords").unwrap();
     let mut small = config();
     small.lidar.max_voxels = 500;
     let ds = case.detector(small, &case.g.cameras(), n).unwrap();
-    let got = ds.detect(gpu, &case.frame(&case.points)).unwrap();
+    let got = ds.detect_warped(&case.frame(&case.points)).unwrap();
     let v = got.report.voxels;
     eprintln!("max_voxels 500: {v:?}\nwarnings: {:?}", got.report.warnings());
     assert_eq!(v.voxels, 500);
     assert_eq!(v.distinct_voxels, r.voxels.distinct_voxels);
     assert_eq!(v.voxels_over_capacity, r.voxels.voxels - 500);
-    let (kept_coords, _) = ds.intermediate(gpu, "lidar.voxel_coords").unwrap();
+    let (kept_coords, _) = ds.intermediate("lidar.voxel_coords").unwrap();
     assert_eq!(kept_coords, first_voxels[..4 * 500], "the first 500 voxels");
-    let (kept_points, _) = ds.intermediate(gpu, "lidar.voxel_num_points").unwrap();
+    let (kept_points, _) = ds.intermediate("lidar.voxel_num_points").unwrap();
     let kept: u32 = kept_points.iter().map(|&p| p as u32).sum();
     assert_eq!(kept + v.points_over_max_per_voxel + v.points_in_dropped_voxels, v.points_in_range);
     assert!(v.points_in_dropped_voxels > 0);
     assert!(got.report.warnings().iter().any(|w| w.contains("max_voxels")));
     assert!(all_finite(&got));
 
-    // Singular calibration: a clear error from Detector::new or the rig, no panic.
+    // Singular calibration: a clear error from Detector::with_rig or the rig, no panic.
     let mut cams = case.g.cameras();
     cams[1].intrinsics = [[0.0; 3]; 3];
     let err = case.detector(config(), &cams, 8).err().expect("singular intrinsics accepted").to_string();
@@ -189,13 +189,12 @@ fn frame_report_and_bad_frames() {
 #[test]
 fn dump_and_bev_picture() {
     let Some(case) = Case::open() else { return };
-    let gpu = gpu();
     let d = case.detector(config(), &case.g.cameras(), case.points.len() / 5).unwrap();
-    let det = d.detect(gpu, &case.frame(&case.points)).unwrap();
+    let det = d.detect_warped(&case.frame(&case.points)).unwrap();
 
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
     let path = dir.join("golden-tiny-dump.safetensors");
-    let names = d.dump_intermediates(gpu, &path).unwrap();
+    let names = d.dump_intermediates(&path).unwrap();
     let bytes = std::fs::read(&path).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     assert_eq!(st.len(), names.len());
@@ -217,7 +216,7 @@ fn dump_and_bev_picture() {
     // is sorted by coordinates, the detector's order is its own).
     for name in d.intermediate_names() {
         let (got, gs) = values(&name);
-        let (want, ws) = d.intermediate(gpu, &name).unwrap();
+        let (want, ws) = d.intermediate(&name).unwrap();
         assert_eq!(gs, ws, "{name} shape");
         let width = if ws.is_empty() || ws[0] == 0 { 1 } else { want.len() / ws[0] };
         let sorted = |v: &[f32]| {
@@ -249,7 +248,7 @@ fn dump_and_bev_picture() {
     assert!(f.is_empty(), "{}", f.join("\n"));
 
     // The BEV picture of the golden frame.
-    let scene = BevScene::from_detector(gpu, &d, &case.points, &det).unwrap();
+    let scene = BevScene::from_detector(&d, &case.points, &det).unwrap();
     assert_eq!(scene.voxels.len(), det.report.encoder_bev_sites as usize);
     assert_eq!(scene.voxels.len() + scene.dilated.len(), det.report.dilation.voxels as usize);
     assert!(!scene.dilated.is_empty(), "the golden case dilates");

@@ -8,12 +8,13 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use bevdilation::detections::{DetectedBox, DetectionsFile};
+use bevdilation::detections::DetectionsFile;
 use bevdilation::eval::frames::{evaluate, load};
 use bevdilation::eval::results::default_attribute;
 use bevdilation::eval::{class_index, DetectionConfig, EvalBox, EvalBoxes, Metrics, DETECTION_NAMES};
 use bevdilation::reference::Rng;
 use bevdilation::synth::{GroundTruth, GtBox};
+use bevdilation::Box3d;
 use common::Scratch;
 
 /// Detections are stored as f32: a centre near 20 m carries ~1e-6 m of rounding, so errors and APs
@@ -33,11 +34,11 @@ fn gt_box(label: &str, center: [f64; 3], size: [f64; 3], yaw: f64, velocity: [f6
 }
 
 /// The detection of a GT box, its centre moved by `shift`.
-fn detection(g: &GtBox, score: f32, shift: [f64; 2]) -> DetectedBox {
-    DetectedBox {
+fn detection(g: &GtBox, score: f32, shift: [f64; 2]) -> Box3d {
+    Box3d {
         label: g.label.clone(),
         label_id: g.label_id as u32,
-        score,
+        score: Some(score),
         center: [g.center[0] + shift[0], g.center[1] + shift[1], g.center[2]].map(|v| v as f32),
         size: g.size.map(|v| v as f32),
         yaw: g.yaw as f32,
@@ -47,7 +48,7 @@ fn detection(g: &GtBox, score: f32, shift: [f64; 2]) -> DetectedBox {
 
 /// Writes `frames/<name>/gt.json` and `detections/<name>.json` per frame; returns the scratch folder (removed
 /// when dropped), the frames and the detections folders.
-fn write_case(name: &str, frames: &[(&str, Vec<GtBox>, Vec<DetectedBox>)]) -> (Scratch, PathBuf, PathBuf) {
+fn write_case(name: &str, frames: &[(&str, Vec<GtBox>, Vec<Box3d>)]) -> (Scratch, PathBuf, PathBuf) {
     let root = Scratch::new(&format!("eval-frames-{name}"));
     let (f, d) = (root.path("frames"), root.path("detections"));
     std::fs::create_dir_all(&d).unwrap();
@@ -79,7 +80,7 @@ fn close(got: f64, want: f64, what: &str) {
 #[test]
 fn perfect_predictions_score_one() {
     let gt = one_per_class();
-    let det: Vec<DetectedBox> = gt.iter().map(|g| detection(g, 0.9, [0.0, 0.0])).collect();
+    let det: Vec<Box3d> = gt.iter().map(|g| detection(g, 0.9, [0.0, 0.0])).collect();
     let (_dir, f, d) = write_case("perfect", &[("000000", gt, det)]);
     let (m, counts) = evaluate(&f, &d, &DetectionConfig::cvpr_2019()).unwrap();
     assert_eq!((counts.gt_kept, counts.pred_kept), (10, 10));
@@ -103,7 +104,7 @@ fn shifted_predictions_give_the_hand_computed_aps_and_mate() {
     // (0.25, no match at the TP distance of 2 m: all its TP errors 1), 5 never (AP 0, TP errors 1).
     let shift = [0.3, 0.8, 1.5, 3.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     let gt = one_per_class();
-    let det: Vec<DetectedBox> = gt.iter().zip(shift).map(|(g, s)| detection(g, 0.7, [s, 0.0])).collect();
+    let det: Vec<Box3d> = gt.iter().zip(shift).map(|(g, s)| detection(g, 0.7, [s, 0.0])).collect();
     let (_dir, f, d) = write_case("shifted", &[("a", gt, det)]);
     let (m, _) = evaluate(&f, &d, &DetectionConfig::cvpr_2019()).unwrap();
     let want_aps: [[f64; 4]; 5] =
@@ -229,18 +230,18 @@ fn random_scenes_agree_with_boxes_built_by_hand() {
             }
             gt.push(g);
         }
-        det.sort_by(|a, b| b.score.total_cmp(&a.score));
+        det.sort_by(|a, b| b.score.unwrap().total_cmp(&a.score.unwrap()));
         for d in &det {
             let b = [d.center[0], d.center[1], d.center[2], d.size[0], d.size[1], d.size[2], d.yaw]
                 .into_iter()
                 .chain(d.velocity)
                 .map(f64::from)
                 .collect::<Vec<f64>>();
-            pred_hand.push((f, by_hand(&d.label, b.try_into().unwrap(), d.score as f64, -1)));
+            pred_hand.push((f, by_hand(&d.label, b.try_into().unwrap(), d.score.unwrap() as f64, -1)));
         }
         frames.push((format!("{f:03}"), gt, det));
     }
-    let case: Vec<(&str, Vec<GtBox>, Vec<DetectedBox>)> =
+    let case: Vec<(&str, Vec<GtBox>, Vec<Box3d>)> =
         frames.iter().map(|(n, g, d)| (n.as_str(), g.clone(), d.clone())).collect();
     let (_dir, fdir, ddir) = write_case("random", &case);
 
@@ -341,11 +342,11 @@ fn mismatched_folders_and_bad_boxes_are_clear_errors() {
     assert!(e.contains("frame f8") && e.contains("gt.json box 1") && e.contains("tram"), "{e}");
 
     // More than 500 detections in a frame: the devkit's limit, naming the frame.
-    let many: Vec<DetectedBox> = (0..501).map(|i| detection(&car, 0.5 + i as f32 * 1e-4, [0.0; 2])).collect();
+    let many: Vec<Box3d> = (0..501).map(|i| detection(&car, 0.5 + i as f32 * 1e-4, [0.0; 2])).collect();
     let (_dir, f, d) = write_case("many", &[("crowded", vec![car.clone()], many)]);
     let e = err(&f, &d);
     assert!(e.contains("frame crowded") && e.contains("501") && e.contains("500"), "{e}");
-    let exactly: Vec<DetectedBox> = (0..500).map(|i| detection(&car, 0.5 + i as f32 * 1e-4, [0.0; 2])).collect();
+    let exactly: Vec<Box3d> = (0..500).map(|i| detection(&car, 0.5 + i as f32 * 1e-4, [0.0; 2])).collect();
     let (_dir, f, d) = write_case("500", &[("full", vec![car.clone()], exactly)]);
     assert!(evaluate(&f, &d, &DetectionConfig::cvpr_2019()).is_ok());
 }
@@ -353,7 +354,7 @@ fn mismatched_folders_and_bad_boxes_are_clear_errors() {
 #[test]
 fn cli_eval_frames_prints_the_table_and_writes_the_summary() {
     let gt = one_per_class();
-    let det: Vec<DetectedBox> = gt.iter().map(|g| detection(g, 0.9, [0.0, 0.0])).collect();
+    let det: Vec<Box3d> = gt.iter().map(|g| detection(g, 0.9, [0.0, 0.0])).collect();
     let (_dir, f, d) = write_case("cli", &[("000000", gt, det)]);
     let out = f.parent().unwrap().join("metrics");
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_bevdilation"))

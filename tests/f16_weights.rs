@@ -327,29 +327,28 @@ mod golden_case {
     //! golden PyTorch dump (relative to the tensor's scale, max |want|).
     use std::path::PathBuf;
 
+    use super::common::shared_gpu;
     use super::golden::Golden;
-    use super::gpu;
     use bevdilation::model::camera::CameraRig;
-    use bevdilation::model::detector::{Detector, DetectorOptions, Frame};
+    use bevdilation::model::detector::{Detector, DetectorOptions, WarpedFrame};
     use bevdilation::model::{Config, Weights};
 
     /// The outputs compared: dense maps, the encoder's BEV features (sorted by site), every proposal and
     /// the final detections, by name.
     fn outputs(d: &Detector, g: &Golden) -> Vec<(String, Vec<f32>)> {
-        let gpu = gpu();
         let (points, ps) = g.f32("inputs/points");
         let (images, is) = g.f32("inputs/images");
-        let frame = Frame { points: &points, images: &images, image_shape: is.try_into().unwrap() };
+        let frame = WarpedFrame { points: &points, images: &images, image_shape: is.try_into().unwrap() };
         assert!(ps[0] + 100 <= d.max_points());
-        let det = d.detect(gpu, &frame).unwrap();
+        let det = d.detect_warped(&frame).unwrap();
         let mut v = Vec::new();
         for name in ["img.bev", "svdb.bev", "sbdb.out", "head.dense_heatmap"] {
-            v.push((name.to_string(), d.intermediate(gpu, name).unwrap().0));
+            v.push((name.to_string(), d.intermediate(name).unwrap().0));
         }
-        let (coords, _) = d.intermediate(gpu, "lidar.encoder_bev_coords").unwrap();
-        let (feats, fs) = d.intermediate(gpu, "lidar.encoder_bev_features").unwrap();
+        let (coords, _) = d.intermediate("lidar.encoder_bev_coords").unwrap();
+        let (feats, fs) = d.intermediate("lidar.encoder_bev_features").unwrap();
         v.push(("lidar.encoder_bev_features".into(), sorted_rows(&coords, &feats, fs[1])));
-        let (all, _) = d.proposals(gpu).unwrap();
+        let (all, _) = d.proposals().unwrap();
         v.push(("head.boxes".into(), all.boxes.concat()));
         v.push(("head.scores".into(), all.scores));
         v.push(("head.labels".into(), all.labels.iter().map(|&l| l as f32).collect()));
@@ -405,15 +404,14 @@ mod golden_case {
     #[test]
     fn golden_tiny_with_f16_weights() {
         let Some(g) = Golden::open() else { return };
-        let gpu = gpu();
         let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
         let cfg = Config::load(root.join("configs/bevdilation-tiny.json")).unwrap();
         let w = Weights::load_prefixed(&g.path, &cfg, "weights/").unwrap();
         let rig = CameraRig::new(&g.cameras(), None).unwrap();
         let n = g.f32("inputs/points").1[0] + 100;
         let build = |weights_f16: bool| {
-            let options = DetectorOptions { weights_f16, ..Default::default() };
-            Detector::with_options(gpu, cfg.clone(), &w, rig.clone(), n, options).unwrap()
+            let options = DetectorOptions { weights_f16, ..DetectorOptions::DEBUG.with_max_points(n) };
+            Detector::with_rig(shared_gpu().clone(), cfg.clone(), &w, rig.clone(), options).unwrap()
         };
         let f32_run = outputs(&build(false), &g);
         let f16_run = outputs(&build(true), &g);

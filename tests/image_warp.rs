@@ -19,7 +19,7 @@ fn gpu_warp(images: &[RgbImage], m: &Affine, out_hw: [usize; 2]) -> Vec<f32> {
     let gpu = gpu();
     let src_hw = [images[0].height, images[0].width];
     let warp = ImageWarp::new(gpu, images.len(), src_hw, out_hw, m).unwrap();
-    let refs: Vec<&RgbImage> = images.iter().collect();
+    let refs: Vec<_> = images.iter().map(|im| im.view()).collect();
     warp.upload(gpu, &refs).unwrap();
     // An offset view: the kernel must honour it and leave the rest alone.
     let shape = warp.out_shape();
@@ -154,7 +154,7 @@ fn packing_and_bad_input() {
     let gpu = gpu();
     let a = RgbImage { width: 1, height: 1, data: vec![1, 2, 3] };
     let b = RgbImage { width: 1, height: 2, data: vec![4, 5, 6, 7, 8, 9] };
-    assert_eq!(pack_rgb(&[&a, &b]), vec![0x0403_0201, 0x0807_0605, 0x09]);
+    assert_eq!(pack_rgb(&[a.view(), b.view()]), vec![0x0403_0201, 0x0807_0605, 0x09]);
     let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
     let err = |r: bevdilation::Result<ImageWarp>| r.err().expect("must fail").to_string();
     assert!(err(ImageWarp::new(gpu, 1, [4, 4], [4, 4], &[[1.0, 2.0, 0.0], [2.0, 4.0, 0.0]])).contains("singular"));
@@ -163,9 +163,9 @@ fn packing_and_bad_input() {
     assert!(err(ImageWarp::new(gpu, 1, [0, 4], [4, 4], &id)).contains("[0, 4]"));
     assert!(fixed_point_tables(&[[1e-9, 0.0, 0.0], [0.0, 1e-9, 0.0]], [4, 4]).is_err(), "beyond 2^20 px");
     let warp = ImageWarp::new(gpu, 2, [1, 1], [2, 2], &id).unwrap();
-    let msg = warp.upload(gpu, &[&a]).unwrap_err().to_string();
+    let msg = warp.upload(gpu, &[a.view()]).unwrap_err().to_string();
     assert!(msg.contains("1 images") && msg.contains("prepared for 2"), "{msg}");
-    let msg = warp.upload(gpu, &[&a, &b]).unwrap_err().to_string();
+    let msg = warp.upload(gpu, &[a.view(), b.view()]).unwrap_err().to_string();
     assert!(msg.contains("image 1 is 1x2"), "{msg}");
     let wrong = gpu.zeros(&[2, 3, 2, 3], DType::F32).unwrap();
     assert!(warp.kernel(gpu, &wrong).is_err());

@@ -90,12 +90,20 @@ fn tiny_profile_has_every_stage_one_sync_and_counted_flops() {
     let gpu = gpu();
     let cfg = config("bevdilation-tiny.json");
     let input = SyntheticFrame::new(&cfg, 6000, 2).unwrap();
-    let detector = Detector::new(gpu, cfg.clone(), &Weights::random(&cfg, 1), input.rig().unwrap(), 6000).unwrap();
+    let options = DetectorOptions::DEBUG.with_max_points(6000);
+    let detector = Detector::with_rig(
+        common::shared_gpu().clone(),
+        cfg.clone(),
+        &Weights::random(&cfg, 1),
+        input.rig().unwrap(),
+        options,
+    )
+    .unwrap();
     let flat: Vec<&str> = detector.kernels().iter().map(|k| k.label.as_str()).collect();
     let staged: Vec<&str> = detector.stages().iter().flat_map(|(_, ks)| ks.iter().map(|k| k.label.as_str())).collect();
     assert_eq!(flat, staged, "the stages cover the frame's kernels in order");
 
-    let p = Profile::measure(gpu, &detector, &input.frame(), 1, 1).unwrap();
+    let p = Profile::measure(&detector, &input.frame(), 1, 1).unwrap();
     eprintln!("{p}");
     assert_eq!(p.stages.iter().map(|s| s.stage).collect::<Vec<_>>(), Stage::ALL.to_vec());
     for s in &p.stages {
@@ -146,7 +154,7 @@ fn tiny_profile_has_every_stage_one_sync_and_counted_flops() {
 
     // The per-kernel table (`bench --kernels`): every kernel of the frame once, grouped by stage and label,
     // the stages' FLOPs, largest time first.
-    let table = KernelTable::measure(gpu, &detector).unwrap();
+    let table = KernelTable::measure(&detector).unwrap();
     assert_eq!(table.rows.iter().map(|r| r.calls).sum::<usize>(), detector.kernels().len());
     for stage in Stage::ALL {
         let f: u64 = table.rows.iter().filter(|r| r.stage == stage).map(|r| r.flops).sum();
@@ -158,17 +166,16 @@ fn tiny_profile_has_every_stage_one_sync_and_counted_flops() {
 
     // With shared activations (what `bench` runs, on a device of its own): the same FLOPs (the
     // data-dependent ones read row counts after the frame), detections and report, in less memory.
-    let own = bevdilation::Gpu::new().unwrap();
-    let shared = Detector::with_options(
-        &own,
+    let own = std::sync::Arc::new(bevdilation::Gpu::new().unwrap());
+    let shared = Detector::with_rig(
+        own,
         cfg.clone(),
         &Weights::random(&cfg, 1),
         input.rig().unwrap(),
-        6000,
-        DetectorOptions::SHARED,
+        DetectorOptions::SHARED.with_max_points(6000),
     )
     .unwrap();
-    let q = Profile::measure(&own, &shared, &input.frame(), 0, 1).unwrap();
+    let q = Profile::measure(&shared, &input.frame(), 0, 1).unwrap();
     let flops = |p: &Profile| p.stages.iter().map(|s| (s.kernels, s.flops)).collect::<Vec<_>>();
     assert_eq!(flops(&q), flops(&p), "per-stage kernels and FLOPs, shared vs unshared");
     assert_eq!((q.detections, q.report), (p.detections, p.report));

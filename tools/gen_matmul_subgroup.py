@@ -12,7 +12,7 @@ OUT=PATH writes elsewhere, as tests/shaders.rs does to check the files match.
 Order within a step: with 16 and 32 rows all A loads come first and each k group's B loads right before the rows
 that use them; with 64 rows all of the step's B loads come first and then row by row its A load and its
 accumulator taking the whole step's k (kept in registers through the step instead of reloaded per k group).
-Measured (examples/gemm_probe.rs, one process): the same speed at 32 rows; at 64 rows ~1.1x the per-k-group
+Measured (benches/probes/gemm_probe.rs, one process): the same speed at 32 rows; at 64 rows ~1.1x the per-k-group
 order, and the A load next to its row 1.02-1.05x; the 256-row tile is ~1.1x the 128-row one at 1024^3 and 2048^3.
 """
 import os

@@ -3,6 +3,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 use std::time::Instant;
 
 use bevdilation::bev_png::{self, BevScene};
@@ -337,7 +338,6 @@ struct DetectArgs {
 /// The loaded model, the detector built for the first frame's rig (later frames with other
 /// calibrations rebuild the calibration-dependent parts, see `Detector::set_rig`).
 struct Session {
-    gpu: Gpu,
     detector: Detector,
     setup_ms: f64,
     dump: Option<PathBuf>,
@@ -370,30 +370,30 @@ impl Session {
                 )));
             }
         };
-        let gpu = Gpu::new()?;
-        // A placeholder rig (the first frame's cameras); detect_frame compares and keeps it.
-        let placeholder = Detector::rig_for(&cfg, first)?;
+        let gpu = Arc::new(Gpu::new()?);
+        // The first frame's rig; each frame's calibration is compared with the prepared one.
+        let first_rig = Detector::rig_for(&cfg, first)?;
         // The debugging outputs read the frame's intermediates back: they need unshared buffers.
         let share_activations = args.dump.is_none() && args.bev_png.is_none();
         let options = DetectorOptions {
             share_activations,
-            fill_shared: None,
             weights_f16: args.f16_weights,
+            max_points: Some(max_points.max(1)),
             ..Default::default()
         };
-        let mut detector = Detector::with_options(&gpu, cfg, &weights, placeholder, max_points.max(1), options)?;
+        let mut detector = Detector::with_rig(gpu, cfg, &weights, first_rig, options)?;
         if let Some(c) = &args.corruption {
-            detector.set_corruption(&gpu, Some(*c))?;
+            detector.set_corruption(Some(*c))?;
             eprintln!("robustness protocol: {c:?} (frame index = order of the frames in this run)");
         }
         let (dump, bev_png) = (args.dump.clone(), args.bev_png.clone());
-        Ok(Session { gpu, detector, setup_ms: t.elapsed().as_secs_f64() * 1e3, dump, bev_png })
+        Ok(Session { detector, setup_ms: t.elapsed().as_secs_f64() * 1e3, dump, bev_png })
     }
 
     /// Runs one frame; `read_ms` is the time its files took to read and decode.
     fn detect(&mut self, frame: &FrameData, read_ms: f64) -> Result<DetectionsFile> {
         let t = Instant::now();
-        let (det, timing) = self.detector.detect_frame(&self.gpu, frame)?;
+        let (det, timing) = self.detector.detect_raw(frame)?;
         for warning in det.report.warnings() {
             eprintln!("warning: {warning}");
         }
@@ -410,11 +410,11 @@ impl Session {
         }
         // The detector still holds this frame's intermediates: the debugging outputs read them back.
         if let Some(path) = &self.dump {
-            let names = self.detector.dump_intermediates(&self.gpu, path)?;
+            let names = self.detector.dump_intermediates(path)?;
             eprintln!("{} intermediates -> {}", names.len(), path.display());
         }
         if let Some(path) = &self.bev_png {
-            bev_png::write(path, &BevScene::from_detector(&self.gpu, &self.detector, &frame.points, &det)?)?;
+            bev_png::write(path, &BevScene::from_detector(&self.detector, &frame.points, &det)?)?;
             eprintln!("bird's-eye view -> {}", path.display());
         }
         Ok(file)
@@ -623,18 +623,9 @@ impl SubmissionBuilder {
             .boxes
             .iter()
             .map(|b| {
-                let ego_box = [
-                    b.center[0],
-                    b.center[1],
-                    b.center[2],
-                    b.size[0],
-                    b.size[1],
-                    b.size[2],
-                    b.yaw,
-                    b.velocity[0],
-                    b.velocity[1],
-                ];
-                SubmissionBox::from_ego_box(token, &ego_box, b.score, &b.label, translation, rotation)
+                let score =
+                    b.score.ok_or_else(|| Error::Invalid(format!("frame {name}: a detection without score")))?;
+                SubmissionBox::from_ego_box(token, &b.to_array(), score, &b.label, translation, rotation)
             })
             .collect::<Result<Vec<_>>>()?;
         let max = DetectionConfig::cvpr_2019().max_boxes_per_sample;
@@ -785,15 +776,15 @@ fn bench(config: &Path, weights: Option<&Path>, opts: &BenchOptions) -> Result<b
         }
     };
     let input = SyntheticFrame::new(&cfg, points, 1)?;
-    let gpu = Gpu::new()?;
-    let options = DetectorOptions { weights_f16: f16_weights, ..DetectorOptions::SHARED };
+    let gpu = Arc::new(Gpu::new()?);
+    let options = DetectorOptions { weights_f16: f16_weights, ..DetectorOptions::SHARED.with_max_points(points) };
     if f16_weights {
         println!("weights: matrix-product weights stored as f16 (--f16-weights)");
     }
-    let mut detector = Detector::with_options(&gpu, cfg, &w, input.rig()?, points, options)?;
+    let mut detector = Detector::with_rig(gpu.clone(), cfg, &w, input.rig()?, options)?;
     if let Some(kind) = depth_noise {
         let c = Corruption { depth_noise: Some(DepthNoise::new(kind.mode())), ..Default::default() };
-        detector.set_corruption(&gpu, Some(c))?;
+        detector.set_corruption(Some(c))?;
         println!("robustness protocol: depth noise {kind:?} on every pixel (one kernel after the depth softmax)");
     }
     println!(
@@ -804,13 +795,13 @@ fn bench(config: &Path, weights: Option<&Path>, opts: &BenchOptions) -> Result<b
         detector.kernels().len()
     );
     if frames > 0 {
-        let mut profile = Profile::measure(&gpu, &detector, &input.frame(), warmup, frames)?;
+        let mut profile = Profile::measure(&detector, &input.frame(), warmup, frames)?;
         // The denominator of the utilisation columns, measured here so the ratios share one run.
         let gemm_rate = if gemm { Some(gemm_gflops(&gpu, 1024, 5)?) } else { None };
         profile.gemm_gflops = gemm_rate;
         println!("{profile}");
         if let Some(n) = kernels {
-            let mut table = KernelTable::measure(&gpu, &detector)?;
+            let mut table = KernelTable::measure(&detector)?;
             table.gemm_gflops = gemm_rate;
             print!("{}", table.display(n));
         }
@@ -870,15 +861,11 @@ fn weights(config: &Path, check: Option<&Path>, prefix: &str) -> Result<bool> {
     Ok(ok)
 }
 
-/// The demo's model: the tiny config, built into the binary.
-const DEMO_CONFIG: &str = include_str!("../../configs/bevdilation-tiny.json");
-/// The demo's weights: the tiny config trained on synthetic scenes (tools/torch_ref/README.md).
-const DEMO_WEIGHTS: &[u8] = include_bytes!("../../configs/bevdilation-tiny-synth.safetensors");
 /// The demo prints and draws the detections scoring at least this (the detector keeps every proposal).
 const DEMO_MIN_SCORE: f32 = 0.3;
 
 fn demo(out: &Path, seed: u64) -> Result<bool> {
-    let cfg = Config::from_json(DEMO_CONFIG)?;
+    let cfg = bevdilation::tiny::config()?;
     println!(
         "weights: the tiny config trained on synthetic scenes (built in: configs/bevdilation-tiny-synth.safetensors; \
          100 held-out scenes: mAP 0.483, NDS 0.423, see README.md)"
@@ -887,12 +874,14 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
     let (frame, gt) = bevdilation::synth::scene_frame(&cfg, seed)?;
     let synth_ms = t.elapsed().as_secs_f64() * 1e3;
     let t = Instant::now();
-    let gpu = Gpu::new()?;
-    let weights = Weights::from_static(DEMO_WEIGHTS, "configs/bevdilation-tiny-synth.safetensors (built in)", &cfg)?;
+    let gpu = Arc::new(Gpu::new()?);
+    let weights = bevdilation::tiny::weights(&cfg)?;
     let rig = Detector::rig_for(&cfg, &frame)?;
-    let mut detector = Detector::new(&gpu, cfg.clone(), &weights, rig, frame.num_points())?;
+    // The picture reads the frame's cell layers back: unshared buffers.
+    let options = DetectorOptions::DEBUG.with_max_points(frame.num_points());
+    let mut detector = Detector::with_rig(gpu, cfg.clone(), &weights, rig, options)?;
     let setup_ms = t.elapsed().as_secs_f64() * 1e3;
-    let (det, timing) = detector.detect_frame(&gpu, &frame)?;
+    let (det, timing) = detector.detect_raw(&frame)?;
     for warning in det.report.warnings() {
         println!("frame report: {warning}");
     }
@@ -914,7 +903,7 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
         })
         .collect();
     let gt_labels: Vec<u32> = gt.boxes.iter().map(|b| b.label_id as u32).collect();
-    let scene = BevScene::from_detector(&gpu, &detector, &frame.points, &det)?
+    let scene = BevScene::from_detector(&detector, &frame.points, &det)?
         .with_ground_truth(&gt_boxes, &gt_labels)
         .with_min_score(DEMO_MIN_SCORE);
     bev_png::write(&out.join("bev.png"), &scene)?;
@@ -933,14 +922,14 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
             c[0], c[1], c[2], d[0], d[1], d[2]
         );
     };
-    let shown: Vec<_> = file.boxes.iter().filter(|b| b.score >= DEMO_MIN_SCORE).collect();
+    let shown: Vec<_> = file.boxes.iter().filter(|b| b.score.is_some_and(|s| s >= DEMO_MIN_SCORE)).collect();
     println!(
         "{} detections scoring at least {DEMO_MIN_SCORE} (of {} proposals kept, all in detections.json):",
         shown.len(),
         file.boxes.len()
     );
     for b in shown {
-        line(&b.label, Some(b.score), b.center.map(f64::from), b.size.map(f64::from), b.yaw as f64);
+        line(&b.label, b.score, b.center.map(f64::from), b.size.map(f64::from), b.yaw as f64);
     }
     println!("ground truth ({}/gt.json):", frame_dir.display());
     for g in &gt.boxes {

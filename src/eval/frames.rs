@@ -72,9 +72,8 @@ pub fn detection_eval_boxes(frame: &str, det: &DetectionsFile, cfg: &DetectionCo
         .iter()
         .enumerate()
         .map(|(i, d)| {
-            let (c, s, v) = (d.center, d.size, d.velocity);
-            let b = [c[0], c[1], c[2], s[0], s[1], s[2], d.yaw, v[0], v[1]].map(f64::from);
-            eval_box(frame, "detections", i, &b, d.score as f64, &d.label, -1)
+            let score = d.score.ok_or_else(|| Error::Data(format!("frame {frame}: detection {i} has no score")))?;
+            eval_box(frame, "detections", i, &d.to_array().map(f64::from), score as f64, &d.label, -1)
         })
         .collect()
 }

@@ -49,7 +49,22 @@ pub struct LidarConfig {
     pub voxel_size: [f64; 3],
     pub max_points_per_voxel: usize,
     pub max_voxels: usize,
+    /// Room for this many points per frame in a detector built for the config (a frame with more is
+    /// refused); absent: [`DEFAULT_MAX_POINTS`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_points: Option<usize>,
     pub encoder: EncoderConfig,
+}
+
+/// The point capacity of a config without `lidar.max_points`: a nuScenes frame of ten sweeps and its
+/// key sweep holds about 380 000 points.
+pub const DEFAULT_MAX_POINTS: usize = 500_000;
+
+impl LidarConfig {
+    /// `max_points`, else [`DEFAULT_MAX_POINTS`].
+    pub fn max_points(&self) -> usize {
+        self.max_points.unwrap_or(DEFAULT_MAX_POINTS)
+    }
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -449,6 +464,9 @@ fn derive(cfg: &Config) -> Result<Derived> {
     p.positive("lidar.point_features", l.point_features);
     p.positive("lidar.max_points_per_voxel", l.max_points_per_voxel);
     p.positive("lidar.max_voxels", l.max_voxels);
+    if let Some(n) = l.max_points {
+        p.positive("lidar.max_points", n);
+    }
     let pcr = l.point_cloud_range;
     let vs = l.voxel_size;
     let mut grid_ok = p.finite("lidar.point_cloud_range", &pcr) & p.finite("lidar.voxel_size", &vs);

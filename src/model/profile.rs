@@ -18,7 +18,7 @@ use crate::error::Result;
 use crate::gpu::{Flops, Gpu, Kernel};
 use crate::model::camera::CameraRig;
 use crate::model::config::Config;
-use crate::model::detector::{Detector, Frame};
+use crate::model::detector::{Detector, WarpedFrame};
 use crate::model::report::FrameReport;
 use crate::reference::Rng;
 
@@ -152,10 +152,11 @@ pub struct Profile {
 
 impl Profile {
     /// Runs `warmup` unprofiled frames, then `frames` (at least 1) profiled frames of `frame`.
-    pub fn measure(gpu: &Gpu, detector: &Detector, frame: &Frame, warmup: usize, frames: usize) -> Result<Profile> {
+    pub fn measure(detector: &Detector, frame: &WarpedFrame, warmup: usize, frames: usize) -> Result<Profile> {
+        let gpu: &Gpu = detector.gpu();
         let frames = frames.max(1);
         for _ in 0..warmup {
-            detector.detect(gpu, frame)?;
+            detector.detect_warped(frame)?;
         }
         let stages = detector.stages();
         let mut ms = vec![0.0f64; Stage::ALL.len()];
@@ -165,7 +166,7 @@ impl Profile {
         for _ in 0..frames {
             let before = gpu.counters();
             let t = Instant::now();
-            let (det, timed) = detector.detect_timed(gpu, frame)?;
+            let (det, timed) = detector.detect_timed(frame)?;
             wall += t.elapsed().as_secs_f64() * 1e3;
             let c = gpu.counters() - before;
             (syncs, submissions, detections) = (syncs + c.syncs, submissions + c.submissions, det.scores.len());
@@ -336,8 +337,9 @@ pub struct KernelTable {
 }
 
 impl KernelTable {
-    /// Profiles the kernels of `detector`'s last frame (run [`Detector::detect`] first).
-    pub fn measure(gpu: &Gpu, detector: &Detector) -> Result<KernelTable> {
+    /// Profiles the kernels of `detector`'s last frame (run a frame first).
+    pub fn measure(detector: &Detector) -> Result<KernelTable> {
+        let gpu: &Gpu = detector.gpu();
         let stages = detector.stages();
         let kernels: Vec<&Kernel> = stages.iter().flat_map(|(_, ks)| ks.iter().copied()).collect();
         let times = gpu.run_profiled(&kernels)?;
@@ -502,8 +504,8 @@ impl SyntheticFrame {
         Ok(SyntheticFrame { points, images, image_shape, cameras })
     }
 
-    pub fn frame(&self) -> Frame<'_> {
-        Frame { points: &self.points, images: &self.images, image_shape: self.image_shape }
+    pub fn frame(&self) -> WarpedFrame<'_> {
+        WarpedFrame { points: &self.points, images: &self.images, image_shape: self.image_shape }
     }
 
     /// The frame's [`CameraRig`] (no ego motion).

@@ -13,7 +13,7 @@ use super::matmul::idx;
 use super::{check_f32, run_check, Check};
 use crate::calib::Mat3;
 use crate::error::{shape_err, Error, Result};
-use crate::frame::RgbImage;
+use crate::frame::{RgbImage, RgbView};
 use crate::gpu::{DType, Gpu, Kernel, Shader, Tensor};
 use crate::reference::{image_warp as reference, Rng};
 
@@ -38,7 +38,7 @@ pub fn affine_from_aug(post_rot: &Mat3, post_tran: &[f64; 3]) -> Result<Affine> 
 }
 
 /// The cameras' HWC bytes packed 4 per u32 (the layout of the module docs).
-pub fn pack_rgb(images: &[&RgbImage]) -> Vec<u32> {
+pub fn pack_rgb(images: &[RgbView]) -> Vec<u32> {
     let bytes: usize = images.iter().map(|im| im.data.len()).sum();
     let mut words = vec![0u32; bytes.div_ceil(4)];
     for (b, &v) in images.iter().flat_map(|im| im.data.iter()).enumerate() {
@@ -128,7 +128,7 @@ impl ImageWarp {
     }
 
     /// Checks the images: their count and size.
-    pub fn check(&self, images: &[&RgbImage]) -> Result<()> {
+    pub fn check(&self, images: &[RgbView]) -> Result<()> {
         if images.len() != self.ncam {
             return shape_err(OP, format!("{} images, the warp was prepared for {}", images.len(), self.ncam));
         }
@@ -150,7 +150,7 @@ impl ImageWarp {
     }
 
     /// Checks the images ([`ImageWarp::check`]) and writes them packed into the source buffer.
-    pub fn upload(&self, gpu: &Gpu, images: &[&RgbImage]) -> Result<()> {
+    pub fn upload(&self, gpu: &Gpu, images: &[RgbView]) -> Result<()> {
         self.check(images)?;
         gpu.write(&self.source, &pack_rgb(images))
     }
@@ -190,7 +190,7 @@ pub fn self_check(gpu: &Gpu) -> Result<Check> {
     let m = [[0.54, 0.0, -1.0], [0.0, 0.54, -2.0]];
     let images = [random_image(&mut rng, src_hw), random_image(&mut rng, src_hw)];
     let warp = ImageWarp::new(gpu, 2, src_hw, out_hw, &m)?;
-    warp.upload(gpu, &[&images[0], &images[1]])?;
+    warp.upload(gpu, &[images[0].view(), images[1].view()])?;
     let out = gpu.zeros(&warp.out_shape(), DType::F32)?;
     let k = warp.kernel(gpu, &out)?;
     let want: Vec<f32> = images.iter().flat_map(|im| reference::warp_affine(&im.data, src_hw, &m, out_hw)).collect();

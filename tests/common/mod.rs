@@ -1,15 +1,20 @@
 //! Shared test setup: one GPU per test process, and GPU-vs-reference assertions.
 #![allow(dead_code)]
 
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use bevdilation::reference::{compare, Tol};
 use bevdilation::{Gpu, GpuOptions, Tensor};
 
 /// The preferred adapter (lavapipe in CI), opened once per test binary.
 pub fn gpu() -> &'static Gpu {
-    static GPU: OnceLock<Gpu> = OnceLock::new();
-    GPU.get_or_init(|| Gpu::new().expect("a GPU adapter (install mesa-vulkan-drivers for lavapipe)"))
+    shared_gpu()
+}
+
+/// [`gpu`] as the shared handle a `Detector` holds.
+pub fn shared_gpu() -> &'static Arc<Gpu> {
+    static GPU: OnceLock<Arc<Gpu>> = OnceLock::new();
+    GPU.get_or_init(|| Arc::new(Gpu::new().expect("a GPU adapter (install mesa-vulkan-drivers for lavapipe)")))
 }
 
 /// The same adapter without subgroup operations, to exercise the portable kernels.

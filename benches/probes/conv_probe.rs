@@ -2,7 +2,7 @@
 //! pipeline of conv2d.wgsl on the subgroup core with the im2col weight) against the current launcher
 //! ("new"), and the row3 kernel as a raw pipeline ("row3-64"), alternating in one process; wall and process CPU
 //! time (user + sys from /proc/self/stat) per op.
-//! `cargo run --release --example conv_probe -- ROUNDS`
+//! `cargo bench --bench conv_probe -- ROUNDS`
 use std::time::Instant;
 
 use bevdilation::ops::conv2d::{Conv2d, Conv2dDesc, ROW3_SHADER, SHADERS};
@@ -21,7 +21,7 @@ fn cpu_s() -> f64 {
 type Run = (String, f64, Box<dyn Fn()>);
 
 fn main() {
-    let rounds: usize = std::env::args().nth(1).map(|s| s.parse().unwrap()).unwrap_or(3);
+    let rounds: usize = std::env::args().filter(|a| a != "--bench").nth(1).map(|s| s.parse().unwrap()).unwrap_or(3);
     let gpu: &'static Gpu = Box::leak(Box::new(Gpu::new().unwrap()));
     let shapes = [(256usize, 256usize, 3usize, 180usize, 180usize), (64, 64, 3, 112, 200), (256, 1024, 1, 112, 200)];
     let mut runs: Vec<Run> = vec![];

@@ -1,7 +1,7 @@
 //! Scratch probe (not a test): is SHADER_F16 arithmetic worth it on this adapter? Times a chain of
 //! independent vec4 FMAs in f16 (`enable f16;`) against the same in f32, and the unpack that f16 weight
 //! storage adds (`unpack2x16float` of loaded words, then f32 FMAs) against f32 loads, alternating in one
-//! process. `cargo run --release --example f16_arith_probe -- [ROUNDS]`. Prints GFLOP/s per variant.
+//! process. `cargo bench --bench f16_arith_probe -- [ROUNDS]`. Prints GFLOP/s per variant.
 use std::time::Instant;
 
 use bevdilation::gpu::Shader;
@@ -92,7 +92,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 };
 
 fn main() {
-    let rounds: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let rounds: usize = std::env::args().filter(|a| a != "--bench").nth(1).and_then(|s| s.parse().ok()).unwrap_or(5);
     let gpu = Gpu::new().expect("a GPU adapter");
     let has_f16 = gpu.features().contains(wgpu::Features::SHADER_F16);
     println!("{} — SHADER_F16 {has_f16}", gpu.info().name);

@@ -1,14 +1,14 @@
 //! Scratch probe (not a test): the sparse encoder's real active-site counts per map on the bench frame
 //! (`SyntheticFrame` of N points, seed 1, as `bevdilation bench`), from the CPU references (voxelize,
 //! strided output sites): what the strided maps' capacities must hold for nothing to be dropped.
-//! `cargo run --release --example encoder_sites -- configs/bevdilation-nuscenes.json 250000`
+//! `cargo bench --bench encoder_sites -- configs/bevdilation-nuscenes.json 250000`
 use bevdilation::model::config::Config;
 use bevdilation::model::profile::SyntheticFrame;
 use bevdilation::ops::voxelize::VoxelizeDesc;
 use bevdilation::reference::{sparse_conv, voxelize};
 
 fn main() {
-    let mut args = std::env::args().skip(1);
+    let mut args = std::env::args().filter(|a| a != "--bench").skip(1);
     let config = args.next().unwrap_or_else(|| "configs/bevdilation-nuscenes.json".into());
     let points: usize = args.next().map(|s| s.parse().unwrap()).unwrap_or(250_000);
     let cfg = Config::load(std::path::Path::new(&config)).unwrap();

@@ -1,7 +1,7 @@
 //! Scratch probe (not a test): the library GEMM against minimal kernels of the same design, checked vs unchecked
 //! (`create_shader_module_trusted`) modules, storage buffers vs rgba32float textures, and other subgroup cores,
 //! alternating in one process; prints wall and process CPU time (every thread's run time from /proc/self/task/*/schedstat) per op.
-//! `cargo run --release --example gemm_probe -- N|MxNxK ROUNDS VARIANT...` with VARIANT one of `lib` (ops::gemm),
+//! `cargo bench --bench gemm_probe -- N|MxNxK ROUNDS VARIANT...` with VARIANT one of `lib` (ops::gemm),
 //! `lib-checked` / `lib-unchecked` (its source as a raw module), `lib-old` (the core in
 //! /tmp/matmul_subgroup_old.wgsl, e.g. `git show 6ab68a1:shaders/matmul_subgroup.wgsl`), `PATH:TILE_ROWS`
 //! or `PATH:TILE_ROWS:TILE_COLS` (any core file), `mini` / `mini-unchecked` / `mini2` (minimal kernel; mini2 broadcasts once per 4 k),
@@ -147,7 +147,7 @@ fn texture(gpu: &Gpu, data: &[f32], w4: u32, h: u32) -> wgpu::TextureView {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
+    let args: Vec<String> = std::env::args().filter(|a| a != "--bench").collect();
     // N (a square product) or MxNxK (the lib and core-file variants only).
     let dims: Vec<usize> =
         args.get(1).map(|s| s.split('x').map(|v| v.parse().unwrap()).collect()).unwrap_or(vec![1024]);

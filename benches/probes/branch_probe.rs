@@ -3,7 +3,7 @@
 //! deconvolutions (and a small one, where the branches cost most), and the few-output-channel convs that left
 //! the direct kernel. Process CPU seconds per op (lavapipe's threads included, so other load matters less),
 //! best of 5. Build it before and after a shader change and run the two alternately.
-//! `cargo run --release --example branch_probe`
+//! `cargo bench --bench branch_probe`
 use bevdilation::ops::conv2d::{Conv2d, Conv2dDesc};
 use bevdilation::ops::conv_transpose2d::ConvTranspose2d;
 use bevdilation::ops::matmul::Epilogue;

@@ -20,6 +20,7 @@
 use std::collections::HashSet;
 use std::path::Path;
 
+use crate::box3d::Box3d;
 use crate::error::{shape_err, Result};
 use crate::frame::{write_png, RgbImage};
 use crate::model::config::Config;
@@ -57,15 +58,6 @@ pub fn class_colour(label: u32) -> Rgb {
     CLASS_COLOURS[label as usize % CLASS_COLOURS.len()]
 }
 
-/// One box `(x, y, z_bottom, dx, dy, dz, yaw, vx, vy)` in the ego frame, its class id and score
-/// (1 for ground truth).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BevBox {
-    pub bbox: [f32; 9],
-    pub label: u32,
-    pub score: f32,
-}
-
 /// Everything the picture shows.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct BevScene {
@@ -79,10 +71,10 @@ pub struct BevScene {
     pub voxels: Vec<[usize; 2]>,
     /// BEV cells `(y, x)` the SVDB dilation added.
     pub dilated: Vec<[usize; 2]>,
-    pub detections: Vec<BevBox>,
+    pub detections: Vec<Box3d>,
     /// Detections scoring below this are not drawn (0: all; the detector keeps every proposal).
     pub min_score: f32,
-    pub ground_truth: Vec<BevBox>,
+    pub ground_truth: Vec<Box3d>,
     /// Class names by label id (for the legend).
     pub classes: Vec<String>,
 }
@@ -99,7 +91,7 @@ impl BevScene {
             points: points.chunks_exact(f).map(|p| [p[0], p[1]]).collect(),
             voxels: Vec::new(),
             dilated: Vec::new(),
-            detections: boxes(detections),
+            detections: boxes(detections, &cfg.classes),
             min_score: 0.0,
             ground_truth: Vec::new(),
             classes: cfg.classes.clone(),
@@ -124,9 +116,8 @@ impl BevScene {
     }
 
     /// Adds ground-truth boxes (drawn dashed).
-    pub fn with_ground_truth(mut self, boxes: &[[f32; 9]], labels: &[u32]) -> BevScene {
-        self.ground_truth =
-            boxes.iter().zip(labels).map(|(&bbox, &label)| BevBox { bbox, label, score: 1.0 }).collect();
+    pub fn with_ground_truth(mut self, boxes: Vec<Box3d>) -> BevScene {
+        self.ground_truth = boxes;
         self
     }
 
@@ -137,12 +128,17 @@ impl BevScene {
     }
 }
 
-fn boxes(d: &Detections) -> Vec<BevBox> {
+/// The detector's boxes for the picture: in its order, non-finite ones kept (not drawn), a label
+/// outside `classes` named by its id.
+fn boxes(d: &Detections, classes: &[String]) -> Vec<Box3d> {
     d.boxes
         .iter()
         .zip(&d.labels)
         .zip(&d.scores)
-        .map(|((&bbox, &label), &score)| BevBox { bbox, label, score })
+        .map(|((b, &label_id), &score)| {
+            let label = classes.get(label_id as usize).cloned().unwrap_or_else(|| format!("class {label_id}"));
+            Box3d::from_array(b, label, label_id, Some(score))
+        })
         .collect()
 }
 
@@ -366,14 +362,16 @@ pub fn render_bev(scene: &BevScene, map_size: usize) -> RgbImage {
         }
     }
 
-    let drawn: Vec<BevBox> = scene.detections.iter().filter(|b| b.score >= scene.min_score).copied().collect();
-    for (boxes, dash, width) in [(&scene.ground_truth, 5.0, 1), (&drawn, 0.0, 2)] {
+    let drawn: Vec<&Box3d> = scene.detections.iter().filter(|b| b.score.is_none_or(|s| s >= scene.min_score)).collect();
+    let truth: Vec<&Box3d> = scene.ground_truth.iter().collect();
+    for (boxes, dash, width) in [(&truth, 5.0, 1), (&drawn, 0.0, 2)] {
         for b in boxes.iter() {
-            if !b.bbox.iter().all(|v| v.is_finite()) {
+            let bbox = b.to_array();
+            if !bbox.iter().all(|v| v.is_finite()) {
                 continue;
             }
-            let colour = class_colour(b.label);
-            let (c, centre, front) = corners(&v, &b.bbox);
+            let colour = class_colour(b.label_id);
+            let (c, centre, front) = corners(&v, &bbox);
             for i in 0..4 {
                 cv.line(c[i], c[(i + 1) % 4], width, dash, colour);
             }
@@ -406,7 +404,7 @@ pub fn render_bev(scene: &BevScene, map_size: usize) -> RgbImage {
     if !scene.ground_truth.is_empty() {
         entry(&mut cv, &line(3.0, 1), "ground truth");
     }
-    let mut present: Vec<u32> = drawn.iter().chain(&scene.ground_truth).map(|b| b.label).collect();
+    let mut present: Vec<u32> = drawn.iter().chain(&truth).map(|b| b.label_id).collect();
     present.sort_unstable();
     present.dedup();
     for label in present {

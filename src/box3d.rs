@@ -33,21 +33,18 @@ pub struct Box3d {
 }
 
 impl Box3d {
-    /// A box of class `label_id` of `classes` from the detector's 9 numbers
-    /// `(x, y, z_bottom, dx, dy, dz, yaw, vx, vy)`; an error for a label outside `classes`.
-    pub fn from_array(b: &[f32; 9], label_id: u32, score: Option<f32>, classes: &[String]) -> Result<Box3d> {
-        let Some(label) = classes.get(label_id as usize) else {
-            return Err(Error::Invalid(format!("label {label_id} outside the config's {} classes", classes.len())));
-        };
-        Ok(Box3d {
-            label: label.clone(),
+    /// A box of class `label` (`label_id` in the config's `classes`) from the detector's 9 numbers
+    /// `(x, y, z_bottom, dx, dy, dz, yaw, vx, vy)`.
+    pub fn from_array(b: &[f32; 9], label: String, label_id: u32, score: Option<f32>) -> Box3d {
+        Box3d {
+            label,
             label_id,
             score,
             center: [b[0], b[1], b[2]],
             size: [b[3], b[4], b[5]],
             yaw: b[6],
             velocity: [b[7], b[8]],
-        })
+        }
     }
 
     /// The 9 numbers `(x, y, z_bottom, dx, dy, dz, yaw, vx, vy)`.
@@ -69,10 +66,13 @@ impl Box3d {
         }
         let mut boxes = Vec::with_capacity(det.boxes.len());
         for ((b, &score), &label_id) in det.boxes.iter().zip(&det.scores).zip(&det.labels) {
+            let Some(label) = classes.get(label_id as usize) else {
+                return Err(Error::Invalid(format!("label {label_id} outside the config's {} classes", classes.len())));
+            };
             if !b.iter().all(|v| v.is_finite()) || !score.is_finite() {
                 return Err(Error::Invalid(format!("a non-finite detection: box {b:?}, score {score}")));
             }
-            boxes.push(Box3d::from_array(b, label_id, Some(score), classes)?);
+            boxes.push(Box3d::from_array(b, label.clone(), label_id, Some(score)));
         }
         boxes.sort_by(|a, b| b.score.unwrap_or(0.0).total_cmp(&a.score.unwrap_or(0.0)));
         Ok(boxes)

@@ -1,10 +1,14 @@
 //! The BEV picture's geometry on a hand-made scene (no GPU): size, orientation (x right, y up), cell
 //! placement, the class colour and the heading of a box, the dashed ground truth, and the PNG
 //! round trip through `frame::read_image`.
-use bevdilation::bev_png::{
-    class_colour, render_bev, BevBox, BevScene, BACKGROUND, DILATED, LEGEND_WIDTH, POINT, VOXEL,
-};
+use bevdilation::bev_png::{class_colour, render_bev, BevScene, BACKGROUND, DILATED, LEGEND_WIDTH, POINT, VOXEL};
 use bevdilation::frame::{read_image, RgbImage};
+use bevdilation::Box3d;
+
+/// A box of class `label_id` (the picture draws by id; the name is the legend's business).
+fn bx(b: [f32; 9], label_id: u32, score: Option<f32>) -> Box3d {
+    Box3d::from_array(&b, format!("class {label_id}"), label_id, score)
+}
 
 fn px(img: &RgbImage, x: usize, y: usize) -> [u8; 3] {
     img.data[3 * (y * img.width + x)..][..3].try_into().unwrap()
@@ -25,15 +29,11 @@ fn scene() -> BevScene {
         dilated: vec![[4, 9]],
         // A car 4 m x 2 m at (5, -2.5) heading +y (yaw pi/2); a pedestrian box further left.
         detections: vec![
-            BevBox {
-                bbox: [5.0, -2.5, 0.0, 4.0, 2.0, 1.5, std::f32::consts::FRAC_PI_2, 0.0, 0.0],
-                label: 0,
-                score: 0.9,
-            },
-            BevBox { bbox: [-5.0, 0.0, 0.0, 1.0, 1.0, 1.8, 0.0, 0.0, 0.0], label: 8, score: 0.6 },
+            bx([5.0, -2.5, 0.0, 4.0, 2.0, 1.5, std::f32::consts::FRAC_PI_2, 0.0, 0.0], 0, Some(0.9)),
+            bx([-5.0, 0.0, 0.0, 1.0, 1.0, 1.8, 0.0, 0.0, 0.0], 8, Some(0.6)),
         ],
         min_score: 0.0,
-        ground_truth: vec![BevBox { bbox: [0.0, 3.0, 0.0, 4.0, 2.0, 1.5, 0.0, 0.0, 0.0], label: 1, score: 1.0 }],
+        ground_truth: vec![bx([0.0, 3.0, 0.0, 4.0, 2.0, 1.5, 0.0, 0.0, 0.0], 1, None)],
         classes: ["car", "truck", "c", "b", "t", "barrier", "m", "bicycle", "pedestrian", "cone"]
             .map(String::from)
             .to_vec(),
@@ -84,7 +84,7 @@ fn boxes_beyond_the_range_stay_off_the_legend() {
     // A barrier (a class not otherwise present) centred 14 m right of a map that ends at 10 m, long
     // enough to cross the map's right edge: only its part inside the map is drawn.
     let mut s = scene();
-    s.detections = vec![BevBox { bbox: [13.0, 0.0, 0.0, 8.0, 1.0, 1.0, 0.0, 0.0, 0.0], label: 5, score: 1.0 }];
+    s.detections = vec![bx([13.0, 0.0, 0.0, 8.0, 1.0, 1.0, 0.0, 0.0, 0.0], 5, Some(1.0))];
     let img = render_bev(&s, 800);
     let barrier = class_colour(5);
     let drawn = |xs: std::ops::Range<usize>| xs.clone().any(|x| (0..img.height).any(|y| px(&img, x, y) == barrier));

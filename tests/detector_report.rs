@@ -273,10 +273,10 @@ fn dump_and_bev_picture() {
         (row - 1..=row + 1).flat_map(|y| (col - 1..=col + 1).map(move |x| (x, y))).map(|(x, y)| px(x, y)).collect();
     assert!(near.contains(&bev_png::class_colour(det.labels[i])), "box {i}'s front at ({col}, {row}): {near:?}");
     // A stand-in ground truth (box 0 moved 1 m along x) to show the dashed style.
-    let mut gt = det.boxes[i];
-    gt[0] += 1.0;
+    let mut gt = scene.detections[i].clone();
+    (gt.center[0], gt.score) = (gt.center[0] + 1.0, None);
     let png = dir.join("golden-tiny-bev.png");
-    bev_png::write(&png, &scene.with_ground_truth(&[gt], &det.labels[i..i + 1])).unwrap();
+    bev_png::write(&png, &scene.with_ground_truth(vec![gt])).unwrap();
     eprintln!(
         "BEV picture: {} ({} detections, {} voxels, {} dilated)",
         png.display(),

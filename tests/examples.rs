@@ -2,8 +2,9 @@
 //! - a frame from another sensor stack's buffers (`examples/in_memory.rs`, borrowed into a `Frame`)
 //!   gives the same boxes, bit for bit, as the same frame written as a frame directory and read back
 //!   (`FrameData`, `examples/frame_dir.rs`'s path), and as the lower-level `detect_raw` of a detector
-//!   built straight for the frame's rig with unshared buffers: the placeholder rig a detector starts
-//!   with, the shared activations and the in-memory path change nothing;
+//!   built straight for the frame's rig with unshared buffers, and as a second detector on the same
+//!   device built by `Detector::from_files`: the placeholder rig a detector starts with, the shared
+//!   activations, a shared device and the in-memory path change nothing;
 //! - the custom rig of `examples/custom_rig.rs` (three cameras of its own through the config) builds
 //!   and runs, and a frame of another rig is refused with an error naming the cameras.
 mod common;
@@ -53,6 +54,28 @@ fn in_memory_frames_match_frame_directories_bit_for_bit() {
     assert!(!raw.boxes.is_empty(), "the tiny model keeps proposals on its own scenes");
     let want = Box3d::from_detections(&raw, &cfg.classes).unwrap();
     assert_eq!(bits(&from_memory.boxes), bits(&want), "in-memory vs the raw readback of an unshared detector");
+
+    // The same model from its files, a second shared detector on the same device: the same bits.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = root.join("configs/bevdilation-tiny.json");
+    let weights_file = root.join("configs/bevdilation-tiny-synth.safetensors");
+    let mut from_files =
+        Detector::from_files_on(shared_gpu().clone(), &config, &weights_file, DetectorOptions::default()).unwrap();
+    assert_eq!(
+        bits(&from_files.detect(&frame).unwrap().boxes),
+        bits(&want),
+        "from_files, a second detector on the device"
+    );
+    let e = Detector::from_files_on(
+        shared_gpu().clone(),
+        &config,
+        root.join("absent.safetensors"),
+        DetectorOptions::default(),
+    )
+    .err()
+    .expect("a missing weights file is refused")
+    .to_string();
+    assert!(e.contains("absent.safetensors"), "{e}");
 
     // The trained tiny model finds the scene's objects: its best box lies on a ground-truth box of
     // its class.

@@ -894,17 +894,8 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
         file.timing_ms.insert(k.to_string(), v);
     }
     file.write(&out.join("detections.json"))?;
-    let gt_boxes: Vec<[f32; 9]> = gt
-        .boxes
-        .iter()
-        .map(|b| {
-            let (c, d, v) = (b.center, b.size, b.velocity);
-            [c[0], c[1], c[2], d[0], d[1], d[2], b.yaw, v[0], v[1]].map(|x| x as f32)
-        })
-        .collect();
-    let gt_labels: Vec<u32> = gt.boxes.iter().map(|b| b.label_id as u32).collect();
     let scene = BevScene::from_detector(&detector, &frame.points, &det)?
-        .with_ground_truth(&gt_boxes, &gt_labels)
+        .with_ground_truth(gt.boxes.iter().map(|b| b.to_box3d()).collect())
         .with_min_score(DEMO_MIN_SCORE);
     bev_png::write(&out.join("bev.png"), &scene)?;
 

@@ -16,6 +16,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::box3d::Box3d;
 use crate::error::{Error, Result};
 use crate::frame::{CameraView, FrameData};
 use crate::model::config::Config;
@@ -38,6 +39,15 @@ pub struct GtBox {
     /// Key-sweep LiDAR returns on the box inside the point-cloud range (nuScenes' `num_lidar_pts`:
     /// boxes with none are ignored by the metric).
     pub num_lidar_pts: usize,
+}
+
+impl GtBox {
+    /// The box as the crate's [`Box3d`] (f32, no score).
+    pub fn to_box3d(&self) -> Box3d {
+        let (c, d, v) = (self.center, self.size, self.velocity);
+        let b = [c[0], c[1], c[2], d[0], d[1], d[2], self.yaw, v[0], v[1]].map(|x| x as f32);
+        Box3d::from_array(&b, self.label.clone(), self.label_id as u32, None)
+    }
 }
 
 /// A frame's `gt.json`: `{"boxes": [GtBox, ...]}`.

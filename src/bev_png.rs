@@ -13,7 +13,7 @@
 //!   to the front edge;
 //! - a legend panel on the right (layers, the classes present, orientation).
 //!
-//! [`render_bev`] returns an [`RgbImage`]; [`write`] renders and writes it with
+//! [`render_bev`] returns an [`RgbImage`]; [`write`](fn@write) renders and writes it with
 //! [`crate::frame::write_png`]. [`BevScene::from_detector`] reads the two cell layers of the last
 //! frame from a [`Detector`] (host syncs: a picture, not the frame path).
 
@@ -27,11 +27,16 @@ use crate::model::config::Config;
 use crate::model::detector::Detector;
 use crate::ops::box_decode::Detections;
 
+/// An 8-bit RGB colour.
 pub type Rgb = [u8; 3];
 
+/// The map's background.
 pub const BACKGROUND: Rgb = [24, 24, 28];
+/// LiDAR points.
 pub const POINT: Rgb = [170, 170, 170];
+/// BEV cells with LiDAR features.
 pub const VOXEL: Rgb = [36, 72, 150];
+/// BEV cells the SVDB dilation added.
 pub const DILATED: Rgb = [150, 80, 20];
 const GRID: Rgb = [40, 40, 46];
 const EGO: Rgb = [255, 255, 255];
@@ -54,6 +59,7 @@ pub const CLASS_COLOURS: [Rgb; 10] = [
     [255, 150, 60],  // traffic_cone
 ];
 
+/// The colour of class `label` (ids past the table reuse it).
 pub fn class_colour(label: u32) -> Rgb {
     CLASS_COLOURS[label as usize % CLASS_COLOURS.len()]
 }
@@ -71,9 +77,11 @@ pub struct BevScene {
     pub voxels: Vec<[usize; 2]>,
     /// BEV cells `(y, x)` the SVDB dilation added.
     pub dilated: Vec<[usize; 2]>,
+    /// Detections, drawn solid (those below `min_score` left out).
     pub detections: Vec<Box3d>,
     /// Detections scoring below this are not drawn (0: all; the detector keeps every proposal).
     pub min_score: f32,
+    /// Ground-truth boxes, drawn dashed.
     pub ground_truth: Vec<Box3d>,
     /// Class names by label id (for the legend).
     pub classes: Vec<String>,

@@ -8,7 +8,9 @@
 
 use crate::error::{Error, Result};
 
+/// A 3x3 matrix, row-major (`m[row][column]`).
 pub type Mat3 = [[f64; 3]; 3];
+/// A 4x4 matrix, row-major (`m[row][column]`); rigid transforms end in the row `0 0 0 1`.
 pub type Mat4 = [[f64; 4]; 4];
 
 /// One camera: intrinsics, camera-to-ego transform and the test-time image augmentation.
@@ -20,6 +22,7 @@ pub struct CameraCalib {
     pub sensor2ego: Mat4,
     /// Image augmentation: `pixel_in = post_rot * pixel_src + post_tran`.
     pub post_rot: Mat3,
+    /// See `post_rot`.
     pub post_tran: [f64; 3],
 }
 
@@ -87,10 +90,12 @@ pub fn sensor2keyego(key_ego2global: &Mat4, ego2global: &Mat4, sensor2ego: &Mat4
     Ok(mul4(&mul4(&inverse_affine(key_ego2global)?, ego2global), sensor2ego))
 }
 
+/// The product `a * b`.
 pub fn mul3(a: &Mat3, b: &Mat3) -> Mat3 {
     std::array::from_fn(|r| std::array::from_fn(|c| (0..3).map(|k| a[r][k] * b[k][c]).sum()))
 }
 
+/// The product `a * b`.
 pub fn mul4(a: &Mat4, b: &Mat4) -> Mat4 {
     std::array::from_fn(|r| std::array::from_fn(|c| (0..4).map(|k| a[r][k] * b[k][c]).sum()))
 }

@@ -57,6 +57,7 @@ pub struct RgbView<'a> {
 /// One camera of a frame: its calibration and its image.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraView {
+    /// One of the config's `camera.names`.
     pub name: String,
     /// `K`: camera coordinates to source-image pixels.
     pub intrinsics: Mat3,
@@ -64,6 +65,7 @@ pub struct CameraView {
     pub sensor2ego: Mat4,
     /// The ego pose at this camera's timestamp, when the frame carries it.
     pub ego2global: Option<Mat4>,
+    /// The camera's image at the config's `camera.src_size_hw`.
     pub image: RgbImage,
 }
 
@@ -72,10 +74,13 @@ pub struct CameraView {
 pub struct FrameData {
     /// `[N, point_features]` row-major, ego frame.
     pub points: Vec<f32>,
+    /// Values per point row (the config's `lidar.point_features`).
     pub point_features: usize,
+    /// One per camera, in the config's `camera.names` order.
     pub cameras: Vec<CameraView>,
     /// The ego pose the points are in (nuScenes: CAM_FRONT's), for boxes in the global frame.
     pub ego2global: Option<Mat4>,
+    /// The nuScenes sample the frame was built from, for the submission file.
     pub sample_token: Option<String>,
 }
 

@@ -22,7 +22,7 @@
 //! [`Detector::from_files`] loads a config (`configs/*.json`) and a safetensors weights file instead.
 //!
 //! Layers, bottom up: [`gpu`] (adapter, tensors, pipelines, recording, timing), [`ops`] (one typed
-//! launcher per WGSL shader), [`reference`] (the CPU twins every shader is tested against), [`model`]
+//! launcher per WGSL shader), [`reference`](mod@reference) (the CPU twins every shader is tested against), [`model`]
 //! (the blocks and the whole [`Detector`]), then frames, detections, evaluation and the CLI.
 
 pub mod bev_png;

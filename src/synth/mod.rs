@@ -28,13 +28,17 @@ pub use scene::{Scene, SceneBox, SceneParams, GROUND_Z};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GtBox {
+    /// The class name from the config's `classes`.
     pub label: String,
+    /// The index of `label` in the config's `classes`.
     pub label_id: usize,
     /// `[x, y, z_bottom]`.
     pub center: [f64; 3],
     /// `[dx, dy, dz]`.
     pub size: [f64; 3],
+    /// Heading around +z, radians.
     pub yaw: f64,
+    /// `[vx, vy]`, m/s.
     pub velocity: [f64; 2],
     /// Key-sweep LiDAR returns on the box inside the point-cloud range (nuScenes' `num_lidar_pts`:
     /// boxes with none are ignored by the metric).
@@ -54,6 +58,7 @@ impl GtBox {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GroundTruth {
+    /// Every box of the scene.
     pub boxes: Vec<GtBox>,
 }
 
@@ -64,6 +69,7 @@ impl GroundTruth {
         fs::write(path, text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
     }
 
+    /// Reads a `gt.json`; an error naming the file when it is missing or malformed.
     pub fn read(path: &Path) -> Result<GroundTruth> {
         let text = fs::read_to_string(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
         serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
@@ -73,7 +79,9 @@ impl GroundTruth {
 /// Everything that shapes a synthetic frame besides the config and the seed.
 #[derive(Clone, Debug, Default)]
 pub struct SynthParams {
+    /// The boxes.
     pub scene: SceneParams,
+    /// The LiDAR and its sweeps.
     pub lidar: LidarParams,
 }
 

@@ -13,25 +13,30 @@
 //!   to the front edge;
 //! - a legend panel on the right (layers, the classes present, orientation).
 //!
-//! [`render_bev`] returns an [`RgbImage`]; [`write`] renders and writes it with
+//! [`render_bev`] returns an [`RgbImage`]; [`write`](fn@write) renders and writes it with
 //! [`crate::frame::write_png`]. [`BevScene::from_detector`] reads the two cell layers of the last
 //! frame from a [`Detector`] (host syncs: a picture, not the frame path).
 
 use std::collections::HashSet;
 use std::path::Path;
 
+use crate::box3d::Box3d;
 use crate::error::{shape_err, Result};
 use crate::frame::{write_png, RgbImage};
-use crate::gpu::Gpu;
 use crate::model::config::Config;
 use crate::model::detector::Detector;
 use crate::ops::box_decode::Detections;
 
+/// An 8-bit RGB colour.
 pub type Rgb = [u8; 3];
 
+/// The map's background.
 pub const BACKGROUND: Rgb = [24, 24, 28];
+/// LiDAR points.
 pub const POINT: Rgb = [170, 170, 170];
+/// BEV cells with LiDAR features.
 pub const VOXEL: Rgb = [36, 72, 150];
+/// BEV cells the SVDB dilation added.
 pub const DILATED: Rgb = [150, 80, 20];
 const GRID: Rgb = [40, 40, 46];
 const EGO: Rgb = [255, 255, 255];
@@ -54,17 +59,9 @@ pub const CLASS_COLOURS: [Rgb; 10] = [
     [255, 150, 60],  // traffic_cone
 ];
 
+/// The colour of class `label` (ids past the table reuse it).
 pub fn class_colour(label: u32) -> Rgb {
     CLASS_COLOURS[label as usize % CLASS_COLOURS.len()]
-}
-
-/// One box `(x, y, z_bottom, dx, dy, dz, yaw, vx, vy)` in the ego frame, its class id and score
-/// (1 for ground truth).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BevBox {
-    pub bbox: [f32; 9],
-    pub label: u32,
-    pub score: f32,
 }
 
 /// Everything the picture shows.
@@ -80,10 +77,12 @@ pub struct BevScene {
     pub voxels: Vec<[usize; 2]>,
     /// BEV cells `(y, x)` the SVDB dilation added.
     pub dilated: Vec<[usize; 2]>,
-    pub detections: Vec<BevBox>,
+    /// Detections, drawn solid (those below `min_score` left out).
+    pub detections: Vec<Box3d>,
     /// Detections scoring below this are not drawn (0: all; the detector keeps every proposal).
     pub min_score: f32,
-    pub ground_truth: Vec<BevBox>,
+    /// Ground-truth boxes, drawn dashed.
+    pub ground_truth: Vec<Box3d>,
     /// Class names by label id (for the legend).
     pub classes: Vec<String>,
 }
@@ -100,7 +99,7 @@ impl BevScene {
             points: points.chunks_exact(f).map(|p| [p[0], p[1]]).collect(),
             voxels: Vec::new(),
             dilated: Vec::new(),
-            detections: boxes(detections),
+            detections: boxes(detections, &cfg.classes),
             min_score: 0.0,
             ground_truth: Vec::new(),
             classes: cfg.classes.clone(),
@@ -109,10 +108,10 @@ impl BevScene {
 
     /// [`BevScene::new`] plus the cell layers of the detector's last frame (the frame that gave
     /// `detections`): `lidar.encoder_bev_coords` and the cells of `svdb.input_coords` not among them.
-    pub fn from_detector(gpu: &Gpu, detector: &Detector, points: &[f32], detections: &Detections) -> Result<BevScene> {
+    pub fn from_detector(detector: &Detector, points: &[f32], detections: &Detections) -> Result<BevScene> {
         let mut scene = BevScene::new(detector.config(), points, detections);
         let cells = |name: &str| -> Result<Vec<[usize; 2]>> {
-            let (c, shape) = detector.intermediate(gpu, name)?;
+            let (c, shape) = detector.intermediate(name)?;
             if shape.len() != 2 || shape[1] != 4 {
                 return shape_err("bev_png", format!("{name} is {shape:?}, expected [N, 4] (b, z, y, x)"));
             }
@@ -125,9 +124,8 @@ impl BevScene {
     }
 
     /// Adds ground-truth boxes (drawn dashed).
-    pub fn with_ground_truth(mut self, boxes: &[[f32; 9]], labels: &[u32]) -> BevScene {
-        self.ground_truth =
-            boxes.iter().zip(labels).map(|(&bbox, &label)| BevBox { bbox, label, score: 1.0 }).collect();
+    pub fn with_ground_truth(mut self, boxes: Vec<Box3d>) -> BevScene {
+        self.ground_truth = boxes;
         self
     }
 
@@ -138,12 +136,17 @@ impl BevScene {
     }
 }
 
-fn boxes(d: &Detections) -> Vec<BevBox> {
+/// The detector's boxes for the picture: in its order, non-finite ones kept (not drawn), a label
+/// outside `classes` named by its id.
+fn boxes(d: &Detections, classes: &[String]) -> Vec<Box3d> {
     d.boxes
         .iter()
         .zip(&d.labels)
         .zip(&d.scores)
-        .map(|((&bbox, &label), &score)| BevBox { bbox, label, score })
+        .map(|((b, &label_id), &score)| {
+            let label = classes.get(label_id as usize).cloned().unwrap_or_else(|| format!("class {label_id}"));
+            Box3d::from_array(b, label, label_id, Some(score))
+        })
         .collect()
 }
 
@@ -367,14 +370,16 @@ pub fn render_bev(scene: &BevScene, map_size: usize) -> RgbImage {
         }
     }
 
-    let drawn: Vec<BevBox> = scene.detections.iter().filter(|b| b.score >= scene.min_score).copied().collect();
-    for (boxes, dash, width) in [(&scene.ground_truth, 5.0, 1), (&drawn, 0.0, 2)] {
+    let drawn: Vec<&Box3d> = scene.detections.iter().filter(|b| b.score.is_none_or(|s| s >= scene.min_score)).collect();
+    let truth: Vec<&Box3d> = scene.ground_truth.iter().collect();
+    for (boxes, dash, width) in [(&truth, 5.0, 1), (&drawn, 0.0, 2)] {
         for b in boxes.iter() {
-            if !b.bbox.iter().all(|v| v.is_finite()) {
+            let bbox = b.to_array();
+            if !bbox.iter().all(|v| v.is_finite()) {
                 continue;
             }
-            let colour = class_colour(b.label);
-            let (c, centre, front) = corners(&v, &b.bbox);
+            let colour = class_colour(b.label_id);
+            let (c, centre, front) = corners(&v, &bbox);
             for i in 0..4 {
                 cv.line(c[i], c[(i + 1) % 4], width, dash, colour);
             }
@@ -407,7 +412,7 @@ pub fn render_bev(scene: &BevScene, map_size: usize) -> RgbImage {
     if !scene.ground_truth.is_empty() {
         entry(&mut cv, &line(3.0, 1), "ground truth");
     }
-    let mut present: Vec<u32> = drawn.iter().chain(&scene.ground_truth).map(|b| b.label).collect();
+    let mut present: Vec<u32> = drawn.iter().chain(&truth).map(|b| b.label_id).collect();
     present.sort_unstable();
     present.dedup();
     for label in present {

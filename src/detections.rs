@@ -15,32 +15,15 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::box3d::Box3d;
 use crate::error::{Error, Result};
 use crate::ops::box_decode::Detections;
-
-/// One detected box.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DetectedBox {
-    /// The class name from the config's `classes`.
-    pub label: String,
-    /// The index of `label` in the config's `classes`.
-    pub label_id: u32,
-    pub score: f32,
-    /// `[x, y, z_bottom]`, metres, ego frame.
-    pub center: [f32; 3],
-    /// `[dx, dy, dz]`, metres.
-    pub size: [f32; 3],
-    /// Radians around +z.
-    pub yaw: f32,
-    /// `[vx, vy]`, m/s.
-    pub velocity: [f32; 2],
-}
 
 /// A whole detections file.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct DetectionsFile {
-    pub boxes: Vec<DetectedBox>,
+    /// The boxes, scores descending; every one carries its score.
+    pub boxes: Vec<Box3d>,
     /// Host-side milliseconds per stage of producing this frame (names are the writer's choice).
     #[serde(default)]
     pub timing_ms: BTreeMap<String, f64>,
@@ -51,34 +34,7 @@ impl DetectionsFile {
     /// descending (ties keep the detector's order); an error for a label outside `classes` or a
     /// non-finite value (JSON has no NaN).
     pub fn from_detections(det: &Detections, classes: &[String]) -> Result<DetectionsFile> {
-        if det.boxes.len() != det.scores.len() || det.boxes.len() != det.labels.len() {
-            return Err(Error::Invalid(format!(
-                "detections of {} boxes, {} scores and {} labels",
-                det.boxes.len(),
-                det.scores.len(),
-                det.labels.len()
-            )));
-        }
-        let mut boxes = Vec::with_capacity(det.boxes.len());
-        for ((b, &score), &label_id) in det.boxes.iter().zip(&det.scores).zip(&det.labels) {
-            let Some(label) = classes.get(label_id as usize) else {
-                return Err(Error::Invalid(format!("label {label_id} outside the config's {} classes", classes.len())));
-            };
-            if !b.iter().all(|v| v.is_finite()) || !score.is_finite() {
-                return Err(Error::Invalid(format!("a non-finite detection: box {b:?}, score {score}")));
-            }
-            boxes.push(DetectedBox {
-                label: label.clone(),
-                label_id,
-                score,
-                center: [b[0], b[1], b[2]],
-                size: [b[3], b[4], b[5]],
-                yaw: b[6],
-                velocity: [b[7], b[8]],
-            });
-        }
-        boxes.sort_by(|a, b| b.score.total_cmp(&a.score));
-        Ok(DetectionsFile { boxes, timing_ms: BTreeMap::new() })
+        Ok(DetectionsFile { boxes: Box3d::from_detections(det, classes)?, timing_ms: BTreeMap::new() })
     }
 
     /// The JSON text: one box per line, then the timings.
@@ -97,28 +53,31 @@ impl DetectionsFile {
         crate::files::write_bytes(path, self.to_json().as_bytes())
     }
 
-    /// Reads a detections file; an error naming the file for malformed JSON, missing fields or a value that
-    /// is not finite as f32 (see [`DetectionsFile::parse`]).
+    /// Reads a detections file; an error naming the file for malformed JSON, missing fields, a box
+    /// without a score or a value that is not finite as f32 (see [`DetectionsFile::parse`]).
     pub fn read(path: &Path) -> Result<DetectionsFile> {
         let bytes = fs::read(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
         DetectionsFile::parse(&bytes).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
     }
 
-    /// Parses the bytes of a detections file: JSON as [`DetectionsFile::to_json`] writes it, every box value
-    /// finite as f32 (JSON numbers beyond ±3.4e38 would become infinite) and every score in [0, 1].
+    /// Parses the bytes of a detections file: JSON as [`DetectionsFile::to_json`] writes it, every box with
+    /// a score in [0, 1] and every value finite as f32 (JSON numbers beyond ±3.4e38 would become infinite).
     pub fn parse(bytes: &[u8]) -> Result<DetectionsFile> {
         let file: DetectionsFile = serde_json::from_slice(bytes).map_err(|e| Error::Invalid(e.to_string()))?;
         for (i, b) in file.boxes.iter().enumerate() {
+            let Some(score) = b.score else {
+                return Err(Error::Invalid(format!("boxes[{i}] has no score")));
+            };
             let values = b.center.iter().chain(&b.size).chain([&b.yaw]).chain(&b.velocity);
-            if !values.chain([&b.score]).all(|v| v.is_finite()) {
+            if !values.chain([&score]).all(|v| v.is_finite()) {
                 return Err(Error::Invalid(format!(
-                    "box {i}: a value is not a finite float32 (|v| < 3.4e38): score {}, center {:?}, size {:?}, yaw {}, \
-                     velocity {:?}",
-                    b.score, b.center, b.size, b.yaw, b.velocity
+                    "box {i}: a value is not a finite float32 (|v| < 3.4e38): score {score}, center {:?}, size {:?}, \
+                     yaw {}, velocity {:?}",
+                    b.center, b.size, b.yaw, b.velocity
                 )));
             }
-            if !(0.0..=1.0).contains(&b.score) {
-                return Err(Error::Invalid(format!("box {i}: score {} outside [0, 1]", b.score)));
+            if !(0.0..=1.0).contains(&score) {
+                return Err(Error::Invalid(format!("box {i}: score {score} outside [0, 1]")));
             }
         }
         Ok(file)

@@ -13,7 +13,7 @@ pub fn self_check(gpu: &Gpu) -> Result<Check> {
     let m = [[0.54, 0.0, -1.0], [0.0, 0.54, -2.0]];
     let images = [random_image(&mut rng, src_hw), random_image(&mut rng, src_hw)];
     let warp = ImageWarp::new(gpu, 2, src_hw, out_hw, &m)?;
-    warp.upload(gpu, &[&images[0], &images[1]])?;
+    warp.upload(gpu, &[images[0].view(), images[1].view()])?;
     let out = gpu.zeros(&warp.out_shape(), DType::F32)?;
     let k = warp.kernel(gpu, &out)?;
     let want: Vec<f32> = images.iter().flat_map(|im| reference::warp_affine(&im.data, src_hw, &m, out_hw)).collect();

@@ -14,8 +14,7 @@ use super::matmul::idx;
 use crate::calib::Mat3;
 use crate::error::{shape_err, Error, Result};
 use crate::gpu::{shader_params, DType, Gpu, Kernel, Shader, Tensor};
-use crate::types::RgbImage;
-use crate::types::Rng;
+use crate::types::{RgbImage, RgbView, Rng};
 
 pub const SHADER: Shader = Shader { name: "image_warp", parts: &[include_str!("../../shaders/image_warp.wgsl")] };
 
@@ -52,7 +51,7 @@ pub fn affine_from_aug(post_rot: &Mat3, post_tran: &[f64; 3]) -> Result<Affine> 
 }
 
 /// The cameras' HWC bytes packed 4 per u32 (the layout of the module docs).
-pub fn pack_rgb(images: &[&RgbImage]) -> Vec<u32> {
+pub fn pack_rgb(images: &[RgbView]) -> Vec<u32> {
     let bytes: usize = images.iter().map(|im| im.data.len()).sum();
     let mut words = vec![0u32; bytes.div_ceil(4)];
     for (b, &v) in images.iter().flat_map(|im| im.data.iter()).enumerate() {
@@ -142,7 +141,7 @@ impl ImageWarp {
     }
 
     /// Checks the images: their count and size.
-    pub fn check(&self, images: &[&RgbImage]) -> Result<()> {
+    pub fn check(&self, images: &[RgbView]) -> Result<()> {
         if images.len() != self.ncam {
             return shape_err(OP, format!("{} images, the warp was prepared for {}", images.len(), self.ncam));
         }
@@ -164,7 +163,7 @@ impl ImageWarp {
     }
 
     /// Checks the images ([`ImageWarp::check`]) and writes them packed into the source buffer.
-    pub fn upload(&self, gpu: &Gpu, images: &[&RgbImage]) -> Result<()> {
+    pub fn upload(&self, gpu: &Gpu, images: &[RgbView]) -> Result<()> {
         self.check(images)?;
         gpu.write(&self.source, &pack_rgb(images))
     }

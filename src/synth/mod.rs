@@ -16,6 +16,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::box3d::Box3d;
 use crate::error::{Error, Result};
 use crate::frame::{CameraView, FrameData};
 use crate::model::config::Config;
@@ -27,23 +28,37 @@ pub use scene::{Scene, SceneBox, SceneParams, GROUND_Z};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GtBox {
+    /// The class name from the config's `classes`.
     pub label: String,
+    /// The index of `label` in the config's `classes`.
     pub label_id: usize,
     /// `[x, y, z_bottom]`.
     pub center: [f64; 3],
     /// `[dx, dy, dz]`.
     pub size: [f64; 3],
+    /// Heading around +z, radians.
     pub yaw: f64,
+    /// `[vx, vy]`, m/s.
     pub velocity: [f64; 2],
     /// Key-sweep LiDAR returns on the box inside the point-cloud range (nuScenes' `num_lidar_pts`:
     /// boxes with none are ignored by the metric).
     pub num_lidar_pts: usize,
 }
 
+impl GtBox {
+    /// The box as the crate's [`Box3d`] (f32, no score).
+    pub fn to_box3d(&self) -> Box3d {
+        let (c, d, v) = (self.center, self.size, self.velocity);
+        let b = [c[0], c[1], c[2], d[0], d[1], d[2], self.yaw, v[0], v[1]].map(|x| x as f32);
+        Box3d::from_array(&b, self.label.clone(), self.label_id as u32, None)
+    }
+}
+
 /// A frame's `gt.json`: `{"boxes": [GtBox, ...]}`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GroundTruth {
+    /// Every box of the scene.
     pub boxes: Vec<GtBox>,
 }
 
@@ -54,6 +69,7 @@ impl GroundTruth {
         crate::files::write_bytes(path, text.as_bytes())
     }
 
+    /// Reads a `gt.json`; an error naming the file when it is missing or malformed.
     pub fn read(path: &Path) -> Result<GroundTruth> {
         let text = fs::read_to_string(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
         serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
@@ -63,7 +79,9 @@ impl GroundTruth {
 /// Everything that shapes a synthetic frame besides the config and the seed.
 #[derive(Clone, Debug, Default)]
 pub struct SynthParams {
+    /// The boxes.
     pub scene: SceneParams,
+    /// The LiDAR and its sweeps.
     pub lidar: LidarParams,
 }
 

@@ -19,6 +19,6 @@ pub mod tol;
 pub mod voxelize;
 
 pub use act::{Act, BinaryOp};
-pub use image::RgbImage;
+pub use image::{RgbImage, RgbView};
 pub use rng::Rng;
 pub use tol::Tol;

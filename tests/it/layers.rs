@@ -12,14 +12,14 @@ const LAYERS: &[&[&str]] = &[
     &["types"],
     &["gpu", "reference"],
     &["ops"],
-    &["checks", "model::config"],
+    &["box3d", "checks", "model::config"],
     &["frame"],
     &["synth"],
     &["model"],
     &["detections"],
     &["nuscenes"],
     &["eval"],
-    &["bev_png"],
+    &["bev_png", "tiny"],
 ];
 
 /// Macros exported at the crate root, by the module that defines them.

@@ -26,6 +26,7 @@ mod detector_memory;
 mod detector_report;
 mod elementwise;
 mod eval_frames;
+mod examples;
 mod f16_weights;
 mod frame;
 mod gemm;

@@ -9,9 +9,10 @@ use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use bevdilation::detections::{DetectedBox, DetectionsFile};
+use bevdilation::detections::DetectionsFile;
 use bevdilation::frame::FrameData;
 use bevdilation::model::Config;
+use bevdilation::Box3d;
 use common::Scratch;
 
 fn root() -> PathBuf {
@@ -78,10 +79,10 @@ fn copy_tree(from: &Path, to: &Path) {
 
 fn one_box(score: f32) -> DetectionsFile {
     DetectionsFile {
-        boxes: vec![DetectedBox {
+        boxes: vec![Box3d {
             label: "car".into(),
             label_id: 0,
-            score,
+            score: Some(score),
             center: [1.0, 2.0, 0.0],
             size: [4.0, 2.0, 1.5],
             yaw: 0.3,

@@ -164,22 +164,23 @@ impl View {
     }
 }
 
-struct Canvas {
-    width: usize,
-    height: usize,
-    data: Vec<u8>,
+/// An RGB drawing surface (also used by [`crate::camera_png`]).
+pub(crate) struct Canvas {
+    pub(crate) width: usize,
+    pub(crate) height: usize,
+    pub(crate) data: Vec<u8>,
     /// Pixels at `x >= clip` are not drawn: boxes beyond the range stay off the legend panel.
-    clip: usize,
+    pub(crate) clip: usize,
 }
 
 impl Canvas {
-    fn set(&mut self, x: i64, y: i64, c: Rgb) {
+    pub(crate) fn set(&mut self, x: i64, y: i64, c: Rgb) {
         if x >= 0 && y >= 0 && (x as usize) < self.width.min(self.clip) && (y as usize) < self.height {
             let i = 3 * (y as usize * self.width + x as usize);
             self.data[i..i + 3].copy_from_slice(&c);
         }
     }
-    fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: Rgb) {
+    pub(crate) fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: Rgb) {
         for y in y0..y1 {
             for x in x0..x1 {
                 self.set(x, y, c);
@@ -187,7 +188,7 @@ impl Canvas {
         }
     }
     /// A line of `width` pixels from `a` to `b`; `dash` > 0 draws `dash` pixels on, `dash` off.
-    fn line(&mut self, a: (f32, f32), b: (f32, f32), width: i64, dash: f32, c: Rgb) {
+    pub(crate) fn line(&mut self, a: (f32, f32), b: (f32, f32), width: i64, dash: f32, c: Rgb) {
         let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
         if !len.is_finite() {
             return;
@@ -211,7 +212,7 @@ impl Canvas {
         }
     }
     /// Upper-case text in the 3x5 font at `scale` pixels per font pixel; returns the end column.
-    fn text(&mut self, x: i64, y: i64, s: &str, scale: i64, c: Rgb) -> i64 {
+    pub(crate) fn text(&mut self, x: i64, y: i64, s: &str, scale: i64, c: Rgb) -> i64 {
         let mut cx = x;
         for ch in s.chars() {
             let rows = glyph(ch.to_ascii_uppercase());

@@ -4,7 +4,9 @@
 //! launcher per WGSL shader), [`reference`] (the plain-Rust CPU oracle every shader is tested against).
 
 pub mod bev_png;
+pub mod box_projection;
 pub mod calib;
+pub mod camera_png;
 pub mod detections;
 pub mod error;
 pub mod eval;

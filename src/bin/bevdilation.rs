@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use bevdilation::bev_png::{self, BevScene};
+use bevdilation::camera_png::{self, CameraPng};
 use bevdilation::detections::DetectionsFile;
 use bevdilation::eval::results::{keep_top_scores, Results, Submission, SubmissionBox};
 use bevdilation::eval::{evaluate_files, split_sample_tokens, DetectionConfig};
@@ -133,6 +134,16 @@ enum Command {
         /// SVDB-dilated cells and the boxes with headings, coloured by class.
         #[arg(long, value_name = "FILE", conflicts_with = "frames")]
         bev_png: Option<PathBuf>,
+        /// Also draw every camera's image with the detections projected on it (12 edges, a cross on the
+        /// front face, class colours, the score) to DIR/<camera name>.png, and DIR/mosaic.png (the cameras
+        /// in the nuScenes layout beside the bird's-eye view). With --frames or --nuscenes: one sub-folder
+        /// DIR/<frame name>/ per frame (the name of its detections file). See docs/visualization.md.
+        #[arg(long, value_name = "DIR")]
+        camera_png: Option<PathBuf>,
+        /// With --camera-png: draw only the detections scoring at least this (the detector keeps every
+        /// proposal).
+        #[arg(long, default_value_t = 0.3, requires = "camera_png")]
+        camera_min_score: f32,
         /// Store the weights of the matrix products (Linear, conv2d, conv_transpose2d, sparse conv) as f16:
         /// half their memory, f32 arithmetic, each weight rounded to 11 significant bits. Biases, norms
         /// and small tensors stay f32.
@@ -330,6 +341,7 @@ struct DetectArgs {
     max_points: Option<usize>,
     dump: Option<PathBuf>,
     bev_png: Option<PathBuf>,
+    camera_png: Option<CameraPng>,
     f16_weights: bool,
     corruption: Option<Corruption>,
 }
@@ -342,6 +354,7 @@ struct Session {
     setup_ms: f64,
     dump: Option<PathBuf>,
     bev_png: Option<PathBuf>,
+    camera_png: Option<CameraPng>,
 }
 
 impl Session {
@@ -386,12 +399,13 @@ impl Session {
             detector.set_corruption(&gpu, Some(*c))?;
             eprintln!("robustness protocol: {c:?} (frame index = order of the frames in this run)");
         }
-        let (dump, bev_png) = (args.dump.clone(), args.bev_png.clone());
-        Ok(Session { gpu, detector, setup_ms: t.elapsed().as_secs_f64() * 1e3, dump, bev_png })
+        let (dump, bev_png, camera_png) = (args.dump.clone(), args.bev_png.clone(), args.camera_png.clone());
+        Ok(Session { gpu, detector, setup_ms: t.elapsed().as_secs_f64() * 1e3, dump, bev_png, camera_png })
     }
 
-    /// Runs one frame; `read_ms` is the time its files took to read and decode.
-    fn detect(&mut self, frame: &FrameData, read_ms: f64) -> Result<DetectionsFile> {
+    /// Runs one frame; `read_ms` is the time its files took to read and decode; `name` names the frame
+    /// in a many-frame run (its pictures' sub-folder).
+    fn detect(&mut self, frame: &FrameData, read_ms: f64, name: Option<&str>) -> Result<DetectionsFile> {
         let t = Instant::now();
         let (det, timing) = self.detector.detect_frame(&self.gpu, frame)?;
         for warning in det.report.warnings() {
@@ -413,9 +427,20 @@ impl Session {
             let names = self.detector.dump_intermediates(&self.gpu, path)?;
             eprintln!("{} intermediates -> {}", names.len(), path.display());
         }
+        let mut scene = None;
         if let Some(path) = &self.bev_png {
-            bev_png::write(path, &BevScene::from_detector(&self.gpu, &self.detector, &frame.points, &det)?)?;
+            let s = scene.insert(BevScene::from_detector(&self.gpu, &self.detector, &frame.points, &det)?);
+            bev_png::write(path, s)?;
             eprintln!("bird's-eye view -> {}", path.display());
+        }
+        if let Some(pictures) = &self.camera_png {
+            let t = Instant::now();
+            let scene = scene.unwrap_or_else(|| BevScene::new(self.detector.config(), &frame.points, &det));
+            let dir = pictures.write(self.detector.config(), frame, scene, name)?;
+            file.timing_ms.insert("camera_png".to_string(), t.elapsed().as_secs_f64() * 1e3);
+            if name.is_none() {
+                eprintln!("camera pictures -> {}", dir.display());
+            }
         }
         Ok(file)
     }
@@ -430,7 +455,7 @@ fn detect_one(args: &DetectArgs, dir: &Path, out: Option<&Path>) -> Result<bool>
     let frame = FrameData::read(dir, &cfg)?;
     let read_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut session = Session::new(args, &frame, args.max_points.unwrap_or(frame.num_points()))?;
-    let mut file = session.detect(&frame, read_ms)?;
+    let mut file = session.detect(&frame, read_ms, None)?;
     file.timing_ms.insert("setup".to_string(), session.setup_ms);
     match out {
         Some(path) => {
@@ -566,7 +591,7 @@ fn run_frames(
                 session = Some(Session::new(args, &frame, max_points).map_err(Fatal)?);
             }
             let s = session.as_mut().expect("set above");
-            let file = s.detect(&frame, read_ms)?;
+            let file = s.detect(&frame, read_ms, Some(name))?;
             file.write(&out_dir.join(format!("{name}.json")))?;
             submission.add(name, &frame, file)?;
             Ok(())
@@ -918,6 +943,7 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
         .with_ground_truth(&gt_boxes, &gt_labels)
         .with_min_score(DEMO_MIN_SCORE);
     bev_png::write(&out.join("bev.png"), &scene)?;
+    camera_png::write_mosaic(&out.join("mosaic.png"), &frame.cameras, &detector.frame_rig(&frame)?.keyego, &scene)?;
 
     println!(
         "scene (seed {seed}): {} points, {} ground-truth boxes; {} voxels, {} cells added by the SVDB dilation",
@@ -948,9 +974,10 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
     }
     println!("synthesis {synth_ms:.0} ms, setup {setup_ms:.0} ms, GPU frame + readback {:.0} ms", timing.gpu_ms);
     println!(
-        "wrote {}, {} and the frame directory {}",
+        "wrote {}, {}, {} and the frame directory {}",
         out.join("detections.json").display(),
         out.join("bev.png").display(),
+        out.join("mosaic.png").display(),
         frame_dir.display()
     );
     Ok(true)
@@ -1041,6 +1068,8 @@ fn main() -> ExitCode {
             max_points,
             dump,
             bev_png,
+            camera_png,
+            camera_min_score,
             f16_weights,
             corruption,
         } => {
@@ -1051,7 +1080,9 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            let args = DetectArgs { config, weights, prefix, max_points, dump, bev_png, f16_weights, corruption };
+            let camera_png = camera_png.map(|dir| CameraPng { dir, min_score: camera_min_score });
+            let args =
+                DetectArgs { config, weights, prefix, max_points, dump, bev_png, camera_png, f16_weights, corruption };
             match (frame, frames, nuscenes, out_dir) {
                 (Some(dir), _, _, _) => detect_one(&args, &dir, out.as_deref()),
                 (None, Some(root), _, Some(out_dir)) => detect_many(&args, &root, &out_dir),

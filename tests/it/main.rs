@@ -9,6 +9,7 @@ mod bev_png;
 mod bev_pool;
 mod bev_scatter;
 mod camera;
+mod camera_png;
 mod causal_conv1d;
 mod cli;
 mod compact;

@@ -1,0 +1,50 @@
+//! The cost of `detect --camera-png` per nuScenes-size frame (6 cameras of 1600x900): a synthetic
+//! scene for the nuScenes config, its ground-truth boxes drawn as detections and as ground truth, the
+//! six pictures and the mosaic rendered and written through the path the CLI takes
+//! (`camera_png::CameraPng::write`), timed over a few repetitions. No GPU.
+//!
+//! `cargo run --example camera_png_cost [-- OUT_DIR]` (docs/visualization.md).
+use std::time::Instant;
+
+use bevdilation::bev_png::{BevBox, BevScene};
+use bevdilation::camera_png::CameraPng;
+use bevdilation::model::Config;
+use bevdilation::ops::box_decode::Detections;
+
+fn main() -> bevdilation::Result<()> {
+    let out =
+        std::env::args().nth(1).unwrap_or_else(|| std::env::temp_dir().join("camera_png_cost").display().to_string());
+    let cfg = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/bevdilation-nuscenes.json"))?;
+    let (frame, gt) = bevdilation::synth::scene_frame(&cfg, 1)?;
+    let boxes: Vec<BevBox> = gt
+        .boxes
+        .iter()
+        .map(|b| {
+            let (c, d, v) = (b.center, b.size, b.velocity);
+            let bbox = [c[0], c[1], c[2], d[0], d[1], d[2], b.yaw, v[0], v[1]].map(|x| x as f32);
+            BevBox { bbox, label: b.label_id as u32, score: 0.9 }
+        })
+        .collect();
+    let mut scene = BevScene::new(&cfg, &frame.points, &Detections::default());
+    scene.detections = boxes.clone();
+    scene.ground_truth = boxes;
+    let pictures = CameraPng { dir: out.into(), min_score: 0.3 };
+    println!(
+        "{} cameras of {}x{}, {} points, {} boxes (each drawn as a detection and as ground truth)",
+        frame.cameras.len(),
+        cfg.camera.src_size_hw[1],
+        cfg.camera.src_size_hw[0],
+        frame.num_points(),
+        scene.detections.len()
+    );
+    let mut times = Vec::new();
+    for _ in 0..5 {
+        let t = Instant::now();
+        let dir = pictures.write(&cfg, &frame, scene.clone(), None)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        println!("{:.0} ms -> {}", times.last().unwrap(), dir.display());
+    }
+    times.sort_by(f64::total_cmp);
+    println!("median {:.0} ms, min {:.0} ms", times[times.len() / 2], times[0]);
+    Ok(())
+}

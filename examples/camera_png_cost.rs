@@ -37,14 +37,27 @@ fn main() -> bevdilation::Result<()> {
         frame.num_points(),
         scene.detections.len()
     );
-    let mut times = Vec::new();
+    let (mut times, mut render) = (Vec::new(), Vec::new());
     for _ in 0..5 {
+        // Drawing alone (no PNG encoding), then the whole CLI path (drawing, encoding, writing).
         let t = Instant::now();
-        let dir = pictures.write(&cfg, &frame, scene.clone(), None)?;
+        let rig = bevdilation::model::detector::Detector::rig_for(&cfg, &frame)?;
+        let scene = scene.clone().with_min_score(pictures.min_score);
+        bevdilation::camera_png::render_pictures(&frame.cameras, &rig.keyego, &scene)?;
+        render.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        let dir = pictures.write(&cfg, &frame, scene, None)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
-        println!("{:.0} ms -> {}", times.last().unwrap(), dir.display());
+        println!(
+            "drawing {:.0} ms; drawing + PNG encoding + writing {:.0} ms -> {}",
+            render.last().unwrap(),
+            times.last().unwrap(),
+            dir.display()
+        );
     }
-    times.sort_by(f64::total_cmp);
-    println!("median {:.0} ms, min {:.0} ms", times[times.len() / 2], times[0]);
+    for v in [&mut times, &mut render] {
+        v.sort_by(f64::total_cmp);
+    }
+    println!("median: drawing {:.0} ms, all {:.0} ms", render[render.len() / 2], times[times.len() / 2]);
     Ok(())
 }

@@ -53,7 +53,7 @@ fn clip_to_image(s: Segment, w: f64, h: f64) -> Option<Segment> {
             }
         }
     }
-    (t0 <= t1).then(|| ([x0 + t0 * dx, y0 + t0 * dy], [x0 + t1 * dx, y0 + t1 * dy]))
+    (t0 <= t1).then_some(([x0 + t0 * dx, y0 + t0 * dy], [x0 + t1 * dx, y0 + t1 * dy]))
 }
 
 fn draw_segment(cv: &mut Canvas, s: Segment, width: i64, dash: f32, c: Rgb) {
@@ -133,7 +133,7 @@ pub fn render_mosaic(cameras: &[(&str, &RgbImage)], bev: &RgbImage) -> RgbImage 
     order.sort_by_key(|(name, _)| MOSAIC_ORDER.iter().position(|n| n == name).unwrap_or(MOSAIC_ORDER.len()));
     let rows = order.len().div_ceil(3);
     let cols = order.len().min(3);
-    let tile_h = if rows == 0 { 0 } else { bev.height / rows };
+    let tile_h = bev.height.checked_div(rows).unwrap_or(0);
     let tile_w = order.iter().map(|(_, im)| im.width * tile_h / im.height.max(1)).max().unwrap_or(0);
     let (width, height) = (cols * tile_w + bev.width, bev.height);
     let mut cv = Canvas { width, height, data: TEXT_BACKING.repeat(width * height), clip: width };

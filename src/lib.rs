@@ -27,7 +27,9 @@
 
 pub mod bev_png;
 pub mod box3d;
+pub mod box_projection;
 pub mod calib;
+pub mod camera_png;
 pub mod checks;
 pub mod detections;
 pub mod error;
@@ -40,7 +42,7 @@ pub mod nuscenes;
 pub mod ops;
 pub mod reference;
 pub mod synth;
-pub mod tiny;
+pub use model::tiny;
 pub mod types;
 
 pub use box3d::Box3d;

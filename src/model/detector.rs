@@ -347,11 +347,11 @@ impl Detector {
         Detector::with_weights(gpu, cfg, &weights, options)
     }
 
-    /// The tiny model built into the crate ([`crate::tiny`]: the tiny config with its weights trained
+    /// The tiny model built into the crate ([`crate::model::tiny`]: the tiny config with its weights trained
     /// on synthetic scenes) on the preferred GPU adapter: a detector to try without any file.
     pub fn tiny(options: DetectorOptions) -> Result<Detector> {
-        let cfg = crate::tiny::config()?;
-        let weights = crate::tiny::weights(&cfg)?;
+        let cfg = super::tiny::config()?;
+        let weights = super::tiny::weights(&cfg)?;
         Detector::with_weights(Arc::new(Gpu::new()?), cfg, &weights, options)
     }
 

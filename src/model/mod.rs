@@ -19,6 +19,7 @@ pub mod sbdb;
 pub mod sparse_encoder;
 pub mod stage;
 pub mod svdb;
+pub mod tiny;
 pub mod weights;
 
 pub use config::{Config, Derived};

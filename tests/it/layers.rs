@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 const LAYERS: &[&[&str]] = &[
     &["error"],
     &["calib", "files"],
-    &["types"],
+    &["box_projection", "types"],
     &["gpu", "reference"],
     &["ops"],
     &["box3d", "checks", "model::config"],
@@ -19,7 +19,8 @@ const LAYERS: &[&[&str]] = &[
     &["detections"],
     &["nuscenes"],
     &["eval"],
-    &["bev_png", "tiny"],
+    &["bev_png"],
+    &["camera_png"],
 ];
 
 /// Macros exported at the crate root, by the module that defines them.

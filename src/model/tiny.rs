@@ -4,13 +4,13 @@
 //! the examples, the doctests and `bevdilation demo` use it; it detects the synthetic scenes'
 //! objects ([`crate::synth`]), not real-world ones.
 
+use super::{Config, Weights};
 use crate::error::Result;
-use crate::model::{Config, Weights};
 
 /// The tiny config's JSON text.
-pub const CONFIG_JSON: &str = include_str!("../configs/bevdilation-tiny.json");
+pub const CONFIG_JSON: &str = include_str!("../../configs/bevdilation-tiny.json");
 /// The tiny config's trained weights: a safetensors file.
-pub static WEIGHTS: &[u8] = include_bytes!("../configs/bevdilation-tiny-synth.safetensors");
+pub static WEIGHTS: &[u8] = include_bytes!("../../configs/bevdilation-tiny-synth.safetensors");
 /// The name the built-in weights carry in messages.
 pub const WEIGHTS_NAME: &str = "configs/bevdilation-tiny-synth.safetensors (built in)";
 

@@ -1,0 +1,7 @@
+//! Fuzzes a PNG or JPEG image: see `harness::image`.
+#![no_main]
+
+#[path = "../harness.rs"]
+mod harness;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| harness::image(data));

@@ -102,7 +102,7 @@ pub fn frame(data: &[u8]) {
 /// A PNG or JPEG file.
 pub fn image(data: &[u8]) {
     let dir = Scratch::new("image");
-    let _ = frame::read_image(&dir.write("image", data));
+    let _ = frame::read_image(&dir.write("image", data), None);
 }
 
 /// A safetensors file checked against the tiny config's tensor table.

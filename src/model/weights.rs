@@ -819,21 +819,20 @@ fn parse_header(bytes: &[u8], prefix: &str, report: &mut WeightsReport) -> Optio
                 continue;
             }
         };
-        let mut data = FoundData::Bytes(data_start + b..data_start + e);
+        // The byte range is formed only once the offsets lie inside the data (no overflow past it).
+        let mut data = FoundData::Bad;
         if b > e {
             report.malformed.push((key.clone(), format!("data_offsets [{b}, {e}) run backwards")));
-            data = FoundData::Bad;
         } else if e > data_len {
             report.truncated.push((key.clone(), b, e, data_len));
-            data = FoundData::Bad;
-        } else if let Some(size) = dtype_size(&dtype) {
-            let want = shape.iter().try_fold(size, |a, &d| a.checked_mul(d));
-            if want != Some(e - b) {
-                report.malformed.push((
+        } else {
+            let want = dtype_size(&dtype).map(|size| shape.iter().try_fold(size, |a, &d| a.checked_mul(d)));
+            match want {
+                Some(want) if want != Some(e - b) => report.malformed.push((
                     key.clone(),
                     format!("{dtype} {} needs {want:?} bytes but data_offsets give {}", shape_str(&shape), e - b),
-                ));
-                data = FoundData::Bad;
+                )),
+                _ => data = FoundData::Bytes(data_start + b..data_start + e),
             }
         }
         found.push(Found { key, dtype, shape, data });

@@ -2,7 +2,7 @@
 //! same harness the fuzzers run (`fuzz/harness.rs`): each must come back (as `Ok` or `Err`) without
 //! a panic. An abort would end this test binary, which fails the run too.
 
-#[path = "../fuzz/harness.rs"]
+#[path = "../../fuzz/harness.rs"]
 mod harness;
 
 use std::path::Path;
@@ -74,15 +74,13 @@ mod crashes {
     /// `data_offsets` near `u64::MAX`: `data_start + begin` in `weights::parse_header` overflows (a
     /// panic with overflow checks, a wrapped range without) before the offsets are checked.
     #[test]
-    #[ignore = "fails until the robust branch checks the data_offsets arithmetic in weights::parse_header"]
     fn weights() {
         replay("tests/data/fuzz/weights", harness::weights);
     }
 
     /// A PNG whose header says 100000x100000: `frame::decode_png` allocates the 30 GB output buffer
-    /// before any size check, and the allocation failure aborts the process (issue 18, item 1).
+    /// before any size check, and the allocation failure aborted the process (issue 18, item 1).
     #[test]
-    #[ignore = "aborts until the jpeg branch checks the header's size before allocating in frame::read_image"]
     fn image() {
         replay("tests/data/fuzz/image", harness::image);
     }
@@ -90,7 +88,6 @@ mod crashes {
     /// The tiny config with `svdb.mamba.expand = 2^62`: `d_inner = expand * channels` overflows in
     /// `config::derive` (a panic with overflow checks; issue 18, item 6).
     #[test]
-    #[ignore = "fails until the robust branch's checked config sizes are merged"]
     fn config() {
         replay("tests/data/fuzz/config", harness::config);
     }

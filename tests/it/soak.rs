@@ -12,12 +12,12 @@
 //!
 //! and that every repetition of a frame gives bit-identical detections and frame report.
 //!
-//! Ignored by default (minutes): `cargo test --release --test soak -- --ignored --nocapture`.
+//! Ignored by default (minutes): `cargo test --release --test it soak:: -- --ignored --nocapture`.
 //! `BEVDILATION_SOAK_FRAMES=N` runs N frames instead (the flatness checks need N > 200).
-mod common;
 
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 use bevdilation::calib::Mat4;
@@ -26,6 +26,7 @@ use bevdilation::model::detector::{Detector, DetectorOptions};
 use bevdilation::model::{Config, Weights};
 use bevdilation::ops::box_decode::Detections;
 use bevdilation::synth::scene_frame;
+use bevdilation::Gpu;
 
 const FRAMES: usize = 1000;
 const REPORT_EVERY: usize = 100;
@@ -123,11 +124,12 @@ fn thousand_frames_flat_memory_same_bits() {
         (kind, scene, frame)
     };
 
-    let gpu = common::gpu();
+    // A device of its own: its memory counters see this detector alone.
+    let gpu = Arc::new(Gpu::new().unwrap());
     let (_, _, first) = frame_of(0);
     let rig = Detector::rig_for(&cfg, &first).unwrap();
-    let mut detector =
-        Detector::with_options(gpu, cfg.clone(), &weights, rig, max_points, DetectorOptions::SHARED).unwrap();
+    let options = DetectorOptions::SHARED.with_max_points(max_points);
+    let mut detector = Detector::with_rig(gpu.clone(), cfg.clone(), &weights, rig, options).unwrap();
     eprintln!("soak: {frames} frames, {SCENES} scenes, max_points {max_points}, adapter {}", gpu.info().name);
 
     let mut seen: HashMap<(Kind, u64), Bits> = HashMap::new();
@@ -142,7 +144,7 @@ fn thousand_frames_flat_memory_same_bits() {
         if kind == Kind::AtLimit {
             assert_eq!(frame.num_points(), max_points);
         }
-        let (det, _) = detector.detect_frame(gpu, &frame).unwrap_or_else(|e| panic!("frame {i} ({kind:?}): {e}"));
+        let (det, _) = detector.detect_raw(&frame).unwrap_or_else(|e| panic!("frame {i} ({kind:?}): {e}"));
         boxes_total += det.scores.len();
         let got = bits(&det);
         match seen.get(&(kind, scene)) {

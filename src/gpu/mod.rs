@@ -3,15 +3,17 @@
 //! Work is prepared once as [`Kernel`]s (pipeline + bind group + grid) and then recorded, many per
 //! command buffer, with [`Gpu::run`]; nothing on that path creates pipelines or bind groups.
 
+mod disk_cache;
 mod kernel;
 mod memory;
 mod pipeline;
 mod pool;
 mod tensor;
 
+pub use disk_cache::{PipelineCacheSetting, CACHE_DIR_ENV};
 pub use kernel::{split_grid, Flops, Grid, Kernel, KernelTime, TimedRun};
 pub use memory::{Allocation, MemoryReport, MemoryScope};
-pub use pipeline::{Shader, ACTIVATION};
+pub use pipeline::{PipelineCacheInfo, Shader, ACTIVATION};
 pub use pool::{ActivationPool, PoolSummary};
 pub use tensor::{DType, Element, Readback, Tensor};
 
@@ -64,6 +66,8 @@ pub struct GpuOptions {
     pub adapter: Option<String>,
     /// Optional features not to request even when the adapter has them (to exercise the portable paths).
     pub disable: wgpu::Features,
+    /// Where compiled pipelines persist between processes (Vulkan only).
+    pub pipeline_cache: PipelineCacheSetting,
 }
 
 /// An open GPU device with its queue, capabilities and pipeline cache.
@@ -132,7 +136,11 @@ impl Gpu {
             None => adapters.into_iter().next().ok_or_else(|| Error::NoAdapter(String::new()))?,
         };
         let info = adapter.get_info();
-        let features = adapter.features() & OPTIONAL_FEATURES & !opts.disable;
+        let mut features = adapter.features() & OPTIONAL_FEATURES & !opts.disable;
+        let cache_folder = opts.pipeline_cache.folder();
+        if cache_folder.is_some() && adapter.features().contains(wgpu::Features::PIPELINE_CACHE) {
+            features |= wgpu::Features::PIPELINE_CACHE;
+        }
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("bevdilation"),
@@ -147,6 +155,11 @@ impl Gpu {
         let subgroup_size = (features.contains(wgpu::Features::SUBGROUP)
             && info.subgroup_min_size == info.subgroup_max_size)
             .then_some(info.subgroup_min_size);
+        let pipelines = PipelineCache::new(
+            cache_folder
+                .filter(|_| features.contains(wgpu::Features::PIPELINE_CACHE))
+                .map(|folder| disk_cache::DiskCache::open(&device, &info, &folder)),
+        );
         Ok(Gpu {
             device,
             queue,
@@ -154,7 +167,7 @@ impl Gpu {
             features,
             limits,
             subgroup_size,
-            pipelines: PipelineCache::default(),
+            pipelines,
             stats: Arc::default(),
             pool: Default::default(),
         })

@@ -3,6 +3,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
+use super::disk_cache::DiskCache;
 use super::Gpu;
 use crate::error::Result;
 
@@ -28,6 +29,24 @@ type Key = (&'static str, String, Vec<(String, u64)>);
 pub(super) struct PipelineCache {
     modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
     pipelines: Mutex<HashMap<Key, Arc<wgpu::ComputePipeline>>>,
+    /// The driver's compiled pipelines kept between processes, where the backend has them.
+    pub(super) disk: Option<DiskCache>,
+}
+
+impl PipelineCache {
+    pub(super) fn new(disk: Option<DiskCache>) -> PipelineCache {
+        PipelineCache { disk, ..Default::default() }
+    }
+}
+
+/// What the persistent pipeline cache did in this process (see [`Gpu::pipeline_cache`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct PipelineCacheInfo {
+    pub path: std::path::PathBuf,
+    /// Bytes of driver data loaded from the file (0: started empty).
+    pub loaded_bytes: usize,
+    /// Why an existing file was ignored (it is replaced at the next save).
+    pub rejected: Option<String>,
 }
 
 impl Gpu {
@@ -78,11 +97,32 @@ impl Gpu {
                         // Kernels initialise the workgroup memory they read.
                         zero_initialize_workgroup_memory: false,
                     },
-                    cache: None,
+                    cache: self.pipelines.disk.as_ref().map(|d| &d.cache),
                 })
             },
         )?);
         self.pipelines.pipelines.lock().unwrap().insert(key, pipeline.clone());
         Ok(pipeline)
+    }
+}
+
+impl Gpu {
+    /// The persistent pipeline cache, or `None` when it is off or the backend has none.
+    pub fn pipeline_cache(&self) -> Option<PipelineCacheInfo> {
+        self.pipelines.disk.as_ref().map(|d| PipelineCacheInfo {
+            path: d.path.clone(),
+            loaded_bytes: d.loaded_bytes,
+            rejected: d.rejected.clone(),
+        })
+    }
+
+    /// Saves the driver's compiled pipelines for the next process (call after the build or the
+    /// first frame). Returns the bytes saved; `None` when there is no persistent cache or the
+    /// driver gave no data.
+    pub fn save_pipeline_cache(&self) -> Result<Option<usize>> {
+        match &self.pipelines.disk {
+            Some(d) => d.save(),
+            None => Ok(None),
+        }
     }
 }

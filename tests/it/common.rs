@@ -16,7 +16,8 @@ pub fn gpu() -> &'static Gpu {
 pub fn gpu_without_subgroups() -> &'static Gpu {
     static GPU: OnceLock<Gpu> = OnceLock::new();
     GPU.get_or_init(|| {
-        Gpu::with_options(&GpuOptions { adapter: None, disable: wgpu::Features::SUBGROUP }).expect("a GPU adapter")
+        Gpu::with_options(&GpuOptions { disable: wgpu::Features::SUBGROUP, ..Default::default() })
+            .expect("a GPU adapter")
     })
 }
 

@@ -41,6 +41,7 @@ mod mm_dcn;
 mod nuscenes_eval;
 mod nuscenes_frames;
 mod permute;
+mod pipeline_cache;
 mod point_sample;
 mod profile;
 mod radix_sort;

@@ -5,6 +5,30 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
+/// When the process started: the time to the first detections is measured from here.
+static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+
+fn seconds_since_start() -> f64 {
+    START.get_or_init(Instant::now).elapsed().as_secs_f64()
+}
+
+/// Saves the driver's compiled pipelines for the next process (after the first frame, when
+/// every pipeline has been created and dispatched); a failure only costs the next start its speed.
+fn save_pipeline_cache(gpu: &Gpu) {
+    if let Err(e) = gpu.save_pipeline_cache() {
+        eprintln!("warning: pipeline cache not saved: {e}");
+    }
+}
+
+/// One line on the first frame: when its detections were read back, and what it paid the driver.
+fn first_frame_line(since_start_s: f64, build_s: f64, first_ms: f64) -> String {
+    format!(
+        "first detections {since_start_s:.2} s after process start (detector built in {build_s:.2} s, first frame {:.0} ms \
+         wall: it includes the driver's compile of each pipeline at its first dispatch)",
+        first_ms
+    )
+}
+
 use bevdilation::bev_png::{self, BevScene};
 use bevdilation::detections::DetectionsFile;
 use bevdilation::eval::results::{keep_top_scores, Results, Submission, SubmissionBox};
@@ -342,6 +366,7 @@ struct Session {
     setup_ms: f64,
     dump: Option<PathBuf>,
     bev_png: Option<PathBuf>,
+    frames_done: usize,
 }
 
 impl Session {
@@ -387,7 +412,8 @@ impl Session {
             eprintln!("robustness protocol: {c:?} (frame index = order of the frames in this run)");
         }
         let (dump, bev_png) = (args.dump.clone(), args.bev_png.clone());
-        Ok(Session { gpu, detector, setup_ms: t.elapsed().as_secs_f64() * 1e3, dump, bev_png })
+        let setup_ms = t.elapsed().as_secs_f64() * 1e3;
+        Ok(Session { gpu, detector, setup_ms, dump, bev_png, frames_done: 0 })
     }
 
     /// Runs one frame; `read_ms` is the time its files took to read and decode.
@@ -408,6 +434,13 @@ impl Session {
         ] {
             file.timing_ms.insert(k.to_string(), v);
         }
+        if self.frames_done == 0 {
+            let since_start = seconds_since_start();
+            file.timing_ms.insert("first_detections_since_start".to_string(), since_start * 1e3);
+            eprintln!("{}", first_frame_line(since_start, self.setup_ms / 1e3, total));
+            save_pipeline_cache(&self.gpu);
+        }
+        self.frames_done += 1;
         // The detector still holds this frame's intermediates: the debugging outputs read them back.
         if let Some(path) = &self.dump {
             let names = self.detector.dump_intermediates(&self.gpu, path)?;
@@ -803,17 +836,42 @@ fn bench(config: &Path, weights: Option<&Path>, opts: &BenchOptions) -> Result<b
         t.elapsed().as_secs_f64(),
         detector.kernels().len()
     );
+    let build_s = t.elapsed().as_secs_f64();
     if frames > 0 {
-        let mut profile = Profile::measure(&gpu, &detector, &input.frame(), warmup, frames)?;
+        // The first frame pays the driver's compile of every pipeline (lavapipe compiles at the first
+        // dispatch, inside the queue, so GPU timestamps would count it as stage time): it is timed
+        // apart, as one of the warm-up frames, and the stage table comes from the frames after it.
+        let first_ms = if warmup > 0 {
+            let t = Instant::now();
+            detector.detect(&gpu, &input.frame())?;
+            Some((seconds_since_start(), t.elapsed().as_secs_f64() * 1e3))
+        } else {
+            None
+        };
+        save_pipeline_cache(&gpu);
+        let mut profile = Profile::measure(&gpu, &detector, &input.frame(), warmup.saturating_sub(1), frames)?;
         // The denominator of the utilisation columns, measured here so the ratios share one run.
         let gemm_rate = if gemm { Some(gemm_gflops(&gpu, 1024, 5)?) } else { None };
         profile.gemm_gflops = gemm_rate;
         println!("{profile}");
+        match first_ms {
+            Some((since_start, first_ms)) => println!(
+                "{}; a later frame takes {:.0} ms, so about {:.0} ms of the first frame is one-off driver work",
+                first_frame_line(since_start, build_s, first_ms),
+                profile.wall_ms,
+                first_ms - profile.wall_ms
+            ),
+            None => println!(
+                "first frame profiled (--warmup 0): its stage times include the driver's compile of each pipeline"
+            ),
+        }
         if let Some(n) = kernels {
             let mut table = KernelTable::measure(&gpu, &detector)?;
             table.gemm_gflops = gemm_rate;
             print!("{}", table.display(n));
         }
+    } else {
+        save_pipeline_cache(&gpu);
     }
     if memory {
         if let Some(p) = detector.pool_summary() {
@@ -893,6 +951,8 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
     let mut detector = Detector::new(&gpu, cfg.clone(), &weights, rig, frame.num_points())?;
     let setup_ms = t.elapsed().as_secs_f64() * 1e3;
     let (det, timing) = detector.detect_frame(&gpu, &frame)?;
+    let first_line = first_frame_line(seconds_since_start(), setup_ms / 1e3, timing.gpu_ms);
+    save_pipeline_cache(&gpu);
     for warning in det.report.warnings() {
         println!("frame report: {warning}");
     }
@@ -947,6 +1007,7 @@ fn demo(out: &Path, seed: u64) -> Result<bool> {
         line(&g.label, None, g.center, g.size, g.yaw);
     }
     println!("synthesis {synth_ms:.0} ms, setup {setup_ms:.0} ms, GPU frame + readback {:.0} ms", timing.gpu_ms);
+    println!("{first_line}");
     println!(
         "wrote {}, {} and the frame directory {}",
         out.join("detections.json").display(),
@@ -1005,6 +1066,7 @@ fn devices() -> Result<bool> {
 }
 
 fn main() -> ExitCode {
+    START.get_or_init(Instant::now);
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Devices => devices(),

@@ -80,7 +80,7 @@ fn detect_command() {
         }
     }
     assert!(file.boxes.windows(2).all(|w| w[0].score >= w[1].score), "scores descending");
-    for k in ["read_frame", "setup", "upload", "gpu_and_readback", "detect_total"] {
+    for k in ["read_frame", "setup", "upload", "gpu_and_readback", "detect_total", "first_detections_since_start"] {
         assert!(file.timing_ms.contains_key(k), "timing_ms.{k}");
     }
 

@@ -2,7 +2,7 @@
 """Writes shaders/conv2d_row3.wgsl: the subgroup conv2d kernel for kernel width 3 (stride 1, padding 1,
 dilation 1 along x), unrolled like the matmul subgroup core (see gen_matmul_subgroup.py for why).
 Edit this script, not the shader, then run `python3 tools/gen_conv2d_row3.py`. OUT=PATH writes elsewhere, as
-tests/shaders.rs does to check the file matches.
+tests/it/shaders.rs does to check the file matches.
 """
 import os
 import pathlib

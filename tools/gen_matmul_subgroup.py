@@ -7,7 +7,7 @@ llvmpipe keeps private arrays (and dynamically indexed vectors) in memory. Edit 
 shader, then run `for r in 16 32 64; do ROWS=$r python3 tools/gen_matmul_subgroup.py; done` (the 64-row, the
 tall 128-row and the 256-row tile) and `COLS=32 python3 tools/gen_matmul_subgroup.py` (the narrow 64 x 32 tile:
 32 threads, one subgroup per row group; for products whose N wastes half a 64-column tile, e.g. 96 or 24);
-OUT=PATH writes elsewhere, as tests/shaders.rs does to check the files match.
+OUT=PATH writes elsewhere, as tests/it/shaders.rs does to check the files match.
 
 Order within a step: with 16 and 32 rows all A loads come first and each k group's B loads right before the rows
 that use them; with 64 rows all of the step's B loads come first and then row by row its A load and its

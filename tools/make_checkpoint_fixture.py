@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Regenerates the small checkpoint fixtures of tests/convert_checkpoint.rs (needs torch and safetensors:
+"""Regenerates the small checkpoint fixtures of tests/it/convert_checkpoint.rs (needs torch and safetensors:
 the venv of tools/torch_ref/requirements.txt):
 
     .venv/bin/python tools/make_checkpoint_fixture.py [--out-dir tests/data]

@@ -1,4 +1,4 @@
-"""Writes the image fixtures of tests/frame.rs into tests/data/images/ (needs Pillow and numpy).
+"""Writes the image fixtures of tests/it/frame.rs into tests/data/images/ (needs Pillow and numpy).
 
 gradient.jpg is decoded by Pillow (libjpeg) into gradient-jpg-decoded-by-pillow.png, the independent
 decode the engine's JPEG reader is compared with; gradient-rgba.png holds the exact gradient with an

@@ -1,4 +1,4 @@
-"""Writes the JPEG decoding fixtures of tests/jpeg.rs into tests/data/images/jpeg/ (needs Pillow only).
+"""Writes the JPEG decoding fixtures of tests/it/jpeg.rs into tests/data/images/jpeg/ (needs Pillow only).
 
 Each `NAME.jpg` is encoded by Pillow from a photo-like test pattern (smooth gradients, per-pixel noise,
 sharp-edged shapes: what makes IDCT, upsampling and colour-conversion rounding visible) and

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Regenerates tests/data/opencv_warp.json: one random 8-bit RGB source image and OpenCV's own
 cv2.warpAffine output (INTER_LINEAR, BORDER_CONSTANT 0, float32 source as docs/model.md §1) for a few
-forward maps; tests/image_warp.rs checks the GPU warp and its CPU twin against it bit for bit.
+forward maps; tests/it/image_warp.rs checks the GPU warp and its CPU twin against it bit for bit.
 
 Needs numpy and opencv-python-headless 4.x (4.10.0.84 made the committed file):
     python3 -m venv /tmp/venv-cv && /tmp/venv-cv/bin/pip install 'opencv-python-headless==4.10.0.84' 'numpy<2'

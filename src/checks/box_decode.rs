@@ -8,7 +8,7 @@ use crate::reference::Rng;
 use crate::types::box_decode::Geometry;
 
 /// 200 proposals of 10 classes on a 32x24 map: split, then the sampling points (the decoded box
-/// centres) against the CPU twin. The box decoding itself is checked in `tests/head.rs`.
+/// centres) against the CPU twin. The box decoding itself is checked in `tests/it/head.rs`.
 pub fn self_check(gpu: &Gpu) -> Result<Check> {
     let (n, ncls, nx, ny) = (200, 10, 32, 24);
     let plane = nx * ny;

@@ -30,7 +30,7 @@ pub fn self_check(gpu: &Gpu) -> Result<Check> {
     };
     let scan = SelectiveScan::new(gpu, &inputs, MatView::of(&y)?, SeqLen::Fixed(l), ScanConfig::default())?;
     let want = reference::selective_scan(&pr);
-    // As in tests/selective_scan.rs: relative error of the f32 recurrence over (chunk + chunks) steps,
+    // As in tests/it/selective_scan.rs: relative error of the f32 recurrence over (chunk + chunks) steps,
     // and cancellation in the 17-term output sum relative to the largest output.
     let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     run_check(gpu, "selective_scan [1000,384]x16", &scan.kernels(), &y, &want, Tol { abs: 1e-6 * scale, rel: 5e-5 })

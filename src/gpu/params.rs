@@ -1,5 +1,5 @@
 //! Kernel parameters: each shader's `Params` uniform (binding 0) as one `#[repr(C)]` Pod struct, declared with
-//! [`shader_params!`] so that it carries a description of its fields. `tests/shader_params.rs` compares every
+//! [`shader_params!`] so that it carries a description of its fields. `tests/it/shader_params.rs` compares every
 //! description with the WGSL struct of the same name through naga's reflection of the shader.
 
 /// A shader's uniform struct as Rust: the bytes [`super::Gpu::kernel`] uploads.

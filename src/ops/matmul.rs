@@ -187,7 +187,7 @@ impl WeightStorage {
 
 /// f32 -> IEEE binary16, rounded to nearest, ties to even: magnitudes from 65520 on (the largest half,
 /// 65504, plus half its ulp) become ±inf, those up to 2^-25 (half the smallest subnormal) ±0, subnormals
-/// keep what bits they can, NaN stays NaN (`half::f16::from_f32`; edge cases in tests/f16_weights.rs).
+/// keep what bits they can, NaN stays NaN (`half::f16::from_f32`; edge cases in tests/it/f16_weights.rs).
 pub fn to_f16(data: &[f32]) -> Vec<half::f16> {
     data.iter().map(|&v| half::f16::from_f32(v)).collect()
 }

@@ -98,7 +98,7 @@ pub fn shaders() -> Vec<Shader> {
     v
 }
 
-/// Every registered shader with the Rust struct of each of its uniforms (`tests/shader_params.rs` compares
+/// Every registered shader with the Rust struct of each of its uniforms (`tests/it/shader_params.rs` compares
 /// them field by field with the WGSL structs of the same name).
 pub fn shader_params() -> Vec<(Shader, Vec<ParamsLayout>)> {
     let one = |s: Shader, p: ParamsLayout| (s, vec![p]);

@@ -65,7 +65,7 @@ fn golden_tiny_seed7_ego_motion() {
 
 /// The branch with random tiny weights on a random rig against a CPU twin composed of the reference
 /// ops (BNs applied after each conv, not folded): img.normalized, img.fpn, img.depth_prob, img.context.
-/// The twin starts the depth net from the GPU's depth maps (checked by tests/depth_map.rs).
+/// The twin starts the depth net from the GPU's depth maps (checked by tests/it/depth_map.rs).
 #[test]
 fn random_weights_match_reference_ops() {
     use bevdilation::model::weights::{table, Layout};

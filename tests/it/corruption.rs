@@ -252,7 +252,7 @@ fn detector_corruptions_on_the_golden_case() {
     d.set_corruption(Some(onehot)).unwrap();
     assert_eq!(bits(&d.detect_raw(&frame).unwrap().0), noisy, "seeded: reproducible");
 
-    // Random noise on every pixel: rows renormalised (2e-5, as tests/depth_noise.rs).
+    // Random noise on every pixel: rows renormalised (2e-5, as tests/it/depth_noise.rs).
     let random =
         Corruption { depth_noise: Some(DepthNoise::new(DepthNoiseMode::Random)), seed: 4, ..Default::default() };
     d.set_corruption(Some(random)).unwrap();

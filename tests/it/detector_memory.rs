@@ -1,7 +1,7 @@
 //! Activation sharing (`DetectorOptions::share_activations`, `gpu::ActivationPool`) and the memory
 //! report: on the golden tiny case, a detector whose activations share buffers gives the same
 //! detections and frame report, bit for bit, as one with a buffer per tensor (which
-//! `tests/detector.rs` checks against the PyTorch golden dump) — with the shared buffers filled with
+//! `tests/it/detector.rs` checks against the PyTorch golden dump) — with the shared buffers filled with
 //! NaN bits first, so a tensor read before the frame writes it would show — on frames A, B, one
 //! without points, then A again through `detect_raw` before and after a rig change; its peak is what the report says and well below the
 //! unshared one. Each detector has its own device (a pool is per device).

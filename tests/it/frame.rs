@@ -203,7 +203,7 @@ fn jpeg_decodes_as_pillow_does_and_rgba_drops_alpha() {
     let jpeg = read_image(&data.join("gradient.jpg"), Some([12, 20])).unwrap();
     let pillow = read_image(&data.join("gradient-jpg-decoded-by-pillow.png"), Some([12, 20])).unwrap();
     assert_eq!((jpeg.width, jpeg.height), (20, 12));
-    assert!(jpeg == pillow, "JPEG differs from Pillow's decode"); // tests/jpeg.rs covers every JPEG kind
+    assert!(jpeg == pillow, "JPEG differs from Pillow's decode"); // tests/it/jpeg.rs covers every JPEG kind
 
     let rgba = read_image(&data.join("gradient-rgba.png"), None).unwrap();
     assert_eq!((rgba.width, rgba.height, rgba.data.len()), (20, 12, 20 * 12 * 3));

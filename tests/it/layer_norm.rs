@@ -34,7 +34,7 @@ fn case(gpu: &Gpu, rows: usize, c: usize, eps: f32, act: Act, lo: f32, hi: f32, 
 
 #[test]
 fn rows_of_every_length() {
-    // Teams as in tests/softmax.rs: 1 (up to 16), 8 (17..256), 16, 32, 256, streamed (9000).
+    // Teams as in tests/it/softmax.rs: 1 (up to 16), 8 (17..256), 16, 32, 256, streamed (9000).
     // Each length is a pipeline compiled on first use: the portable variant gets a subset.
     for (i, c) in [1usize, 5, 16, 17, 40, 256, 300, 1000, 5000, 9000].into_iter().enumerate() {
         let rows = if c >= 1000 { 3 } else { 67 };
@@ -59,7 +59,7 @@ fn teams_taking_several_rows() {
 
 #[test]
 fn activation_epilogues() {
-    // The activations themselves are tested in tests/elementwise.rs; here the epilogue (ReLU in
+    // The activations themselves are tested in tests/it/elementwise.rs; here the epilogue (ReLU in
     // views_in_larger_buffers). Each activation is a pipeline compiled on first use.
     for (i, act) in [Act::Gelu, Act::Silu].into_iter().enumerate() {
         case(gpu(), 37, 40, 1e-6, act, -2.0, 2.0, 50 + i as u64);

@@ -263,7 +263,7 @@ fn every_module_is_in_the_layer_table() {
     let s = Source::read();
     let missing: Vec<String> =
         s.modules.iter().filter(|m| !m.is_empty() && unit(m).is_none()).map(|m| m.join("::")).collect();
-    assert!(missing.is_empty(), "modules not in docs/layers.md (and LAYERS in tests/layers.rs): {missing:?}");
+    assert!(missing.is_empty(), "modules not in docs/layers.md (and LAYERS in tests/it/layers.rs): {missing:?}");
 }
 
 #[test]

@@ -24,7 +24,7 @@ const LENGTHS: [usize; 6] = [127, 1000, 1, 2, 128, 129];
 ///
 /// The chain is RMSNorm, three GEMMs (K = C, d_inner, dt_rank + 2N) and the scan, each in f32 against
 /// f64: the scan's relative error is bounded by about (T + L/T)·6e-8 ≈ 1e-5 at T = 128 (see
-/// tests/selective_scan.rs) and the GEMMs add ~K·6e-8 each; out_proj then sums d_inner terms that
+/// tests/it/selective_scan.rs) and the GEMMs add ~K·6e-8 each; out_proj then sums d_inner terms that
 /// cancel, so its error scales with the terms (about max|out|), not with each output: abs 5e-6·max|out|,
 /// rel 5e-5 (measured: at most 0.06x of that). A wiring mistake (a wrong column range, a missing gate or bias, an off-by-one in the conv
 /// or the reversal) changes outputs by their own size, 1e4 times more.

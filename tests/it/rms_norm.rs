@@ -29,7 +29,7 @@ fn case(gpu: &Gpu, rows: usize, c: usize, eps: f32, seed: u64) -> String {
 
 #[test]
 fn rows_of_every_length() {
-    // Teams as in tests/softmax.rs: 1 (up to 16), 8 (17..256), 16, 32, 256, streamed (9000).
+    // Teams as in tests/it/softmax.rs: 1 (up to 16), 8 (17..256), 16, 32, 256, streamed (9000).
     // Each length is a pipeline compiled on first use: the portable variant gets a subset.
     for (i, c) in [1usize, 5, 16, 17, 40, 256, 300, 1000, 5000, 9000].into_iter().enumerate() {
         let rows = if c >= 1000 { 3 } else { 67 };

@@ -19,7 +19,7 @@ use golden::Golden;
 /// Tolerance of every float name: an independent float32 implementation agrees to about 1e-6
 /// relative per operator and ~1e-4 through deep stacks (the golden README); sums (sparse
 /// accumulation, the scan) run in another order. Relative to the tensor's largest value, as in
-/// tests/mamba.rs: `scaled_tol(want, 1e-5, 1e-4)`.
+/// tests/it/mamba.rs: `scaled_tol(want, 1e-5, 1e-4)`.
 fn run_case(g: &Golden) {
     let gpu = gpu();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));

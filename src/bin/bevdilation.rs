@@ -59,9 +59,13 @@ struct Cli {
 #[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
+    /// List the adapters and run every operator against its CPU reference.
+    ///
     /// List the GPU adapters, open the preferred one (BEVDILATION_ADAPTER=<name substring> picks
     /// another) and run every operator once against its CPU reference, printing pass/fail and GPU time.
     Devices,
+    /// Run a built-in synthetic scene through the built-in trained tiny model.
+    ///
     /// The embedded default: a built-in synthetic scene (LiDAR sweeps and camera images ray-cast from
     /// boxes on a ground plane) run through the tiny config on the GPU. Writes OUT/detections.json,
     /// OUT/bev.png (ground truth dashed beside the detections) and the scene as a frame directory
@@ -76,6 +80,8 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Print a config's weight table, or check a safetensors file against it.
+    ///
     /// Print the table of every weight tensor the model reads for a config (key, shape, dtype,
     /// layout), or check a safetensors file against it (--check): lists what is missing,
     /// unexpected, misshaped, of an unsupported dtype or truncated; exits non-zero on any problem.
@@ -98,6 +104,8 @@ enum Command {
         #[arg(long, default_value_t = 0, requires = "write_random")]
         seed: u64,
     },
+    /// Detect objects in a frame, a folder of frames or a nuScenes split.
+    ///
     /// Run the detector on one frame directory (--frame), on every frame directory under a folder
     /// (--frames) or on every sample of a nuScenes split (--nuscenes) and write the detections as JSON: `{"boxes": [{"label", "label_id", "score",
     /// "center": [x, y, z_bottom], "size": [dx, dy, dz], "yaw", "velocity": [vx, vy]}, ...],
@@ -180,6 +188,8 @@ enum Command {
         #[command(flatten)]
         corruption: CorruptionArgs,
     },
+    /// Score detections with the nuScenes detection metric (mAP, NDS, ...).
+    ///
     /// Evaluate detections with the official nuScenes detection metric (nuscenes-devkit's `detection_cvpr_2019`
     /// rules): per-class AP at 0.5/1/2/4 m, mATE, mASE, mAOE, mAVE, mAAE and NDS. Prints the table and writes
     /// DIR/metrics_summary.json in the devkit's layout (undefined values as null). Either a results file (the
@@ -215,6 +225,8 @@ enum Command {
         #[arg(long, value_name = "DIR", required_unless_present = "frames")]
         out: Option<PathBuf>,
     },
+    /// Write synthetic frames with ground truth.
+    ///
     /// Write synthetic frames: random nuScenes-class boxes on a ground plane (z = 0 in the ego frame),
     /// seen by a 32-beam spinning LiDAR over several sweeps and by the config's cameras in a
     /// nuScenes-like rig. Frame i goes to OUT/<i as 6 digits>/ (frame.json, points.bin, one PNG per
@@ -240,6 +252,8 @@ enum Command {
         #[arg(long, default_value_t = 1080)]
         azimuth_steps: usize,
     },
+    /// Profile the whole detector: per-stage GPU time, FLOPs, syncs, memory.
+    ///
     /// Profile the whole detector on a synthetic frame (a structured LiDAR sweep, random images on a
     /// nuScenes-like camera ring): a warm-up frame, then --frames frames; prints per stage the GPU
     /// milliseconds (timestamps inside the frame's one submission where the adapter has them), share,

@@ -18,6 +18,7 @@ use crate::box3d::Box3d;
 use crate::box_projection::{CameraProjection, Segment};
 use crate::calib::CameraCalib;
 use crate::error::{Error, Result};
+use crate::files::safe_file_name;
 use crate::frame::{write_png, CameraView, FrameData, RgbImage};
 use crate::model::config::Config;
 use crate::model::detector::Detector;
@@ -165,17 +166,6 @@ pub fn projections(calibs: &[CameraCalib]) -> Result<Vec<CameraProjection>> {
     calibs.iter().map(|c| CameraProjection::new(c.intrinsics, &c.sensor2ego)).collect()
 }
 
-/// Writes a PNG whole: to a temporary name beside `path`, then renamed over it.
-fn write_png_whole(path: &Path, image: &RgbImage) -> Result<()> {
-    let name = path.file_name().ok_or_else(|| Error::Invalid(format!("{}: not a file name", path.display())))?;
-    let tmp = path.with_file_name(format!(".{}.partial", name.to_string_lossy()));
-    write_png(&tmp, image)?;
-    fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        Error::Invalid(format!("{}: {e}", path.display()))
-    })
-}
-
 /// Each camera's picture (its image with `scene`'s detections scoring at least `scene.min_score`
 /// and its ground truth, through `calibs`, see [`projections`]) and the mosaic of them beside the
 /// bird's-eye view of `scene`.
@@ -209,19 +199,19 @@ pub fn write_camera_pictures(
     fs::create_dir_all(dir).map_err(|e| Error::Invalid(format!("{}: {e}", dir.display())))?;
     let mut written = Vec::with_capacity(cameras.len() + 1);
     for (cam, picture) in cameras.iter().zip(&pictures) {
-        let path = dir.join(format!("{}.png", cam.name));
-        write_png_whole(&path, picture)?;
+        let path = dir.join(format!("{}.png", safe_file_name(&cam.name, "camera name")?));
+        write_png(&path, picture)?;
         written.push(path);
     }
     let path = dir.join("mosaic.png");
-    write_png_whole(&path, &mosaic)?;
+    write_png(&path, &mosaic)?;
     written.push(path);
     Ok(written)
 }
 
 /// Writes only the mosaic of [`render_pictures`] to `path`.
 pub fn write_mosaic(path: &Path, cameras: &[CameraView], calibs: &[CameraCalib], scene: &BevScene) -> Result<()> {
-    write_png_whole(path, &render_pictures(cameras, calibs, scene)?.1)
+    write_png(path, &render_pictures(cameras, calibs, scene)?.1)
 }
 
 /// What `detect --camera-png DIR` asks for: the folder and the detections' score threshold.

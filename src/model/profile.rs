@@ -1,4 +1,4 @@
-//! The frame profile behind `bevdilation bench` (issue 7 item 1): per stage GPU milliseconds (GPU
+//! The frame profile behind `bevdilation bench`: per stage GPU milliseconds (GPU
 //! timestamps around each stage inside the frame's one submission), share of the frame, FLOPs and
 //! achieved GFLOP/s; plus wall time per frame, frames/s, peak GPU memory and host syncs per frame.
 //! Also the synthetic inputs the bench runs on: a structured LiDAR sweep and random camera images on a

@@ -1,4 +1,4 @@
-//! Synthetic frames (issue 9): a random scene of nuScenes-class boxes on a ground plane
+//! Synthetic frames: a random scene of nuScenes-class boxes on a ground plane
 //! ([`scene`]), seen by a spinning multi-beam LiDAR over several sweeps ([`lidar`]) and by a
 //! nuScenes-like camera rig ([`camera`]), written as a frame directory ([`crate::frame`]) with its
 //! ground truth (`gt.json`, [`GroundTruth`]).
@@ -24,7 +24,7 @@ pub use camera::{render, rig, SynthCamera};
 pub use lidar::{scan, LidarParams, LidarScan, Target};
 pub use scene::{Scene, SceneBox, SceneParams, GROUND_Z};
 
-/// One ground-truth box in the detections JSON layout (issue 6), ego frame, without a score.
+/// One ground-truth box in the detections JSON layout, ego frame, without a score.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GtBox {

@@ -67,7 +67,7 @@ fn rows(d: &Detector, name: &str) -> usize {
     d.intermediate(name).unwrap().1[0]
 }
 
-/// The report of a good frame and of every bad frame of issue 5, on one detector (and a second with
+/// The report of a good frame and of every kind of bad frame, on one detector (and a second with
 /// a small `max_voxels`).
 #[test]
 fn frame_report_and_bad_frames() {

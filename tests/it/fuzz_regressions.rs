@@ -79,14 +79,14 @@ mod crashes {
     }
 
     /// A PNG whose header says 100000x100000: `frame::decode_png` allocates the 30 GB output buffer
-    /// before any size check, and the allocation failure aborted the process (issue 18, item 1).
+    /// before any size check, and the allocation failure aborted the process.
     #[test]
     fn image() {
         replay("tests/data/fuzz/image", harness::image);
     }
 
     /// The tiny config with `svdb.mamba.expand = 2^62`: `d_inner = expand * channels` overflows in
-    /// `config::derive` (a panic with overflow checks; issue 18, item 6).
+    /// `config::derive` (a panic with overflow checks).
     #[test]
     fn config() {
         replay("tests/data/fuzz/config", harness::config);

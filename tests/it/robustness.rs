@@ -1,4 +1,4 @@
-//! Bad or extreme input, and outputs, as an adversarial user would try them (issue 18): every case is a
+//! Bad or extreme input, and outputs, as an adversarial user would try them: every case is a
 //! clear error (or a skipped frame) naming what is wrong, never a panic, a wrapped size, a file written
 //! outside the place asked for, a replaced FIFO or symlink, or half a file.
 use crate::common;
@@ -304,7 +304,7 @@ fn a_camera_name_that_is_no_file_name_writes_nothing() {
     frame.cameras[1].name = "../escaped".into();
     let e = frame.write(&tmp.path("f")).unwrap_err().to_string();
     assert!(e.contains("../escaped"), "{e}");
-    assert!(tmp.files().is_empty() && !tmp.dir().parent().unwrap().join("escaped.png").exists());
+    assert!(tmp.files().is_empty() && !tmp.path("escaped.png").exists());
 }
 
 // ---------------------------------------------------------------------------------------------------

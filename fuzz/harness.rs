@@ -22,20 +22,10 @@ use bevdilation::nuscenes::{self, NuScenes};
 const TINY_CONFIG: &str = include_str!("../configs/bevdilation-tiny.json");
 
 /// The nuScenes tables in the order a `nuscenes` input gives them, separated by NUL bytes (a table
-/// the input does not reach is absent; `log` is optional).
-pub const NUSCENES_TABLES: [&str; 11] = [
-    "sample",
-    "sample_data",
-    "sample_annotation",
-    "ego_pose",
-    "calibrated_sensor",
-    "sensor",
-    "scene",
-    "category",
-    "attribute",
-    "instance",
-    "log",
-];
+/// the input does not reach is absent): the required ones, then the optional `log`.
+fn nuscenes_tables() -> impl Iterator<Item = &'static str> {
+    bevdilation::nuscenes::REQUIRED_TABLES.into_iter().chain(["log"])
+}
 
 fn tiny() -> &'static Config {
     static CFG: OnceLock<Config> = OnceLock::new();
@@ -144,13 +134,13 @@ pub fn detections(data: &[u8]) {
     }
 }
 
-/// The nuScenes tables (see [`NUSCENES_TABLES`]), then the lookups the evaluation and the frame
+/// The nuScenes tables (see [`nuscenes_tables`]), then the lookups the evaluation and the frame
 /// builder make on a loaded dataset.
 pub fn nuscenes(data: &[u8]) {
     let dir = Scratch::new("nuscenes");
     let version = "v1.0-mini";
     std::fs::create_dir_all(dir.0.join(version)).expect("scratch folder");
-    for (name, table) in NUSCENES_TABLES.iter().zip(data.split(|&b| b == 0)) {
+    for (name, table) in nuscenes_tables().zip(data.split(|&b| b == 0)) {
         dir.write(&format!("{version}/{name}.json"), table);
     }
     let Ok(nusc) = NuScenes::load(&dir.0, version) else { return };

@@ -218,6 +218,20 @@ fn index_of<T>(table: &'static str, rows: &[T], token: impl Fn(&T) -> &str) -> R
     Ok(map)
 }
 
+/// The tables [`NuScenes::load`] requires (`<name>.json` in the version folder); `log` is optional.
+pub const REQUIRED_TABLES: [&str; 10] = [
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "ego_pose",
+    "calibrated_sensor",
+    "sensor",
+    "scene",
+    "category",
+    "attribute",
+    "instance",
+];
+
 impl NuScenes {
     /// Loads `root/version/*.json`. Every table the metric and the frame builder read must be present
     /// (`log.json` may be absent); every token reference is checked.
@@ -231,20 +245,8 @@ impl NuScenes {
                 root.display()
             )));
         }
-        let required = [
-            "sample",
-            "sample_data",
-            "sample_annotation",
-            "ego_pose",
-            "calibrated_sensor",
-            "sensor",
-            "scene",
-            "category",
-            "attribute",
-            "instance",
-        ];
         let missing: Vec<&str> =
-            required.iter().copied().filter(|t| !dir.join(format!("{t}.json")).is_file()).collect();
+            REQUIRED_TABLES.iter().copied().filter(|t| !dir.join(format!("{t}.json")).is_file()).collect();
         if !missing.is_empty() {
             return Err(Error::Data(format!(
                 "{}: missing nuScenes table(s) {}",
